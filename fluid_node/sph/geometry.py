@@ -1,0 +1,156 @@
+"""Particle generation from the case section: tanks and blocks of boundary particles, fluid
+fills, and the initial hydrostatic density.
+
+Every object is a lattice of spacing dp anchored at its own lower corner, with particle
+centres half a spacing inside (fluid) or outside (tank walls) the given faces, so a wall face
+given at x = 0 lies midway between the last wall layer and the first fluid layer. Extents are
+snapped to whole multiples of dp (reported in `Geometry.notes`). Works in internal 3-D
+coordinates (x, y, z); 2-D cases have y = 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class Geometry:
+    pos: np.ndarray          # [n, 3]
+    vel: np.ndarray          # [n, 3]
+    rho: np.ndarray          # [n]
+    kind: np.ndarray         # [n] int8: 0 fluid, 1 boundary
+    notes: list = field(default_factory=list)
+
+
+def _lattice(lo, hi, dp, dim):
+    """Centres of the dp-cells filling [lo, hi] (snapped to whole cells); lo/hi are 3-vectors."""
+    axes = []
+    for k in range(3):
+        if dim == 2 and k == 1:
+            axes.append(np.zeros(1))
+            continue
+        n = max(1, int(round((hi[k] - lo[k]) / dp)))
+        axes.append(lo[k] + (np.arange(n) + 0.5) * dp)
+    g = np.meshgrid(*axes, indexing="ij")
+    return np.stack([a.ravel() for a in g], axis=1)
+
+
+def _snap(lo, hi, dp, dim):
+    out = np.array(hi, float)
+    for k in range(3):
+        if dim == 2 and k == 1:
+            continue
+        out[k] = lo[k] + max(1, int(round((hi[k] - lo[k]) / dp))) * dp
+    return out
+
+
+def to3(v, dim):
+    """Public vector (x, z) in 2-D or (x, y, z) in 3-D -> internal 3-vector."""
+    v = [float(a) for a in v]
+    return np.array([v[0], 0.0, v[1]]) if dim == 2 else np.array(v)
+
+
+def tank(lo, hi, dp, layers, open_faces, dim):
+    hi = _snap(lo, hi, dp, dim)
+    t = layers * dp
+    olo, ohi = lo.copy(), hi.copy()
+    for k in range(3):
+        if dim == 2 and k == 1:
+            continue
+        olo[k] -= t
+        ohi[k] += t
+    pts = _lattice(olo, ohi, dp, dim)
+    inside = np.ones(len(pts), bool)
+    for k in range(3):
+        if dim == 2 and k == 1:
+            continue
+        inside &= (pts[:, k] > lo[k]) & (pts[:, k] < hi[k])
+    keep = ~inside
+    names = {"x": 0, "y": 1, "z": 2}
+    for f in open_faces:
+        k = names[f[0]]
+        keep &= ~(pts[:, k] > hi[k]) if f[1] == "+" else ~(pts[:, k] < lo[k])
+    return pts[keep], hi
+
+
+def block(lo, hi, dp, layers, dim):
+    hi = _snap(lo, hi, dp, dim)
+    pts = _lattice(lo, hi, dp, dim)
+    shell = np.zeros(len(pts), bool)
+    t = layers * dp
+    for k in range(3):
+        if dim == 2 and k == 1:
+            continue
+        shell |= (pts[:, k] - lo[k] < t) | (hi[k] - pts[:, k] < t)
+    return pts[shell], hi
+
+
+def build(section: dict, rho0: float, b_tait: float, g_mag: float) -> Geometry:
+    dim, dp = section["dimensions"], section["dp"]
+    notes = []
+    bpos = []
+    for i, b in enumerate(section["boxes"]):
+        lo, hi = to3(b["min"], dim), to3(b["max"], dim)
+        if b["kind"] == "tank":
+            pts, shi = tank(lo, hi, dp, b["layers"], b["open"], dim)
+        else:
+            pts, shi = block(lo, hi, dp, b["layers"], dim)
+        if not np.allclose(shi, hi, atol=1e-9 * max(1.0, np.abs(hi).max())):
+            notes.append(f"boxes[{i}]: upper corner snapped to {shi.tolist()} (whole dp)")
+        bpos.append(pts)
+    bpos = np.concatenate(bpos) if bpos else np.zeros((0, 3))
+    # remove duplicate boundary particles where boxes touch or overlap
+    if len(bpos):
+        key = np.round(bpos / (0.01 * dp)).astype(np.int64)
+        _, first = np.unique(key, axis=0, return_index=True)
+        if len(first) < len(bpos):
+            notes.append(f"{len(bpos) - len(first)} coincident boundary particles merged")
+        bpos = bpos[np.sort(first)]
+    tree = cKDTree(bpos) if len(bpos) else None
+    fpos, fvel, frho = [], [], []
+    taken = None
+    for i, f in enumerate(section["fills"]):
+        lo, hi = to3(f["min"], dim), to3(f["max"], dim)
+        pts = _lattice(lo, hi, dp, dim)
+        shi = _snap(lo, hi, dp, dim)
+        if tree is not None:
+            # drop fluid that would sit on top of a wall particle (closer than 3/4 dp)
+            d, _ = tree.query(pts, distance_upper_bound=0.75 * dp)
+            pts = pts[~np.isfinite(d)]
+        if taken is not None and len(taken):
+            d, _ = cKDTree(np.concatenate(taken)).query(pts, distance_upper_bound=0.75 * dp)
+            pts = pts[~np.isfinite(d)]
+        taken = (taken or []) + [pts]
+        surface = f["surface"] if f["surface"] is not None else shi[2]
+        if f["hydrostatic"] and g_mag > 0:
+            depth = np.clip(surface - pts[:, 2], 0.0, None)
+            rho = rho0 * (1.0 + rho0 * g_mag * depth / b_tait) ** (1.0 / 7.0)
+        else:
+            rho = np.full(len(pts), rho0)
+        fpos.append(pts)
+        fvel.append(np.tile(to3(f["velocity"], dim), (len(pts), 1)))
+        frho.append(rho)
+    fpos = np.concatenate(fpos)
+    # boundary particles under and beside a hydrostatic fill start at the pressure the fluid
+    # will put on them, so the column does not first sink into the wall
+    brho = np.full(len(bpos), rho0)
+    for f in section["fills"]:
+        if not f["hydrostatic"] or g_mag <= 0 or not len(bpos):
+            continue
+        lo, hi = to3(f["min"], dim), _snap(to3(f["min"], dim), to3(f["max"], dim), dp, dim)
+        surface = f["surface"] if f["surface"] is not None else hi[2]
+        grow = 4 * dp
+        near = np.ones(len(bpos), bool)
+        for k in (0, 1) if dim == 3 else (0,):
+            near &= (bpos[:, k] > lo[k] - grow) & (bpos[:, k] < hi[k] + grow)
+        near &= bpos[:, 2] < surface
+        depth = np.clip(surface - bpos[:, 2], 0.0, None)
+        cand = rho0 * (1.0 + rho0 * g_mag * depth / b_tait) ** (1.0 / 7.0)
+        brho = np.where(near, np.maximum(brho, cand), brho)
+    pos = np.concatenate([fpos, bpos])
+    vel = np.concatenate([np.concatenate(fvel), np.zeros((len(bpos), 3))])
+    rho = np.concatenate([np.concatenate(frho), brho])
+    kind = np.concatenate([np.zeros(len(fpos), np.int8), np.ones(len(bpos), np.int8)])
+    return Geometry(pos, vel, rho, kind, notes)

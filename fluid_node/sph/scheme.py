@@ -1,0 +1,612 @@
+"""Specialised Numba kernels for one feature set: the pair interaction (continuity + momentum),
+cell binning with counting sort, the symplectic predictor/corrector and probe interpolation.
+
+`kernels_for(features)` builds them as closures whose captured feature flags (dimension,
+viscosity model, density diffusion, periodic axes, serial/parallel) are compile-time constants:
+Numba folds the `if VISC == ...` tests and LLVM removes the dead code, so a scene without SPS
+or periodicity compiles none of it. Numba's cache keys closures on their captured values,
+so every specialisation is cached on disk separately (cache=True).
+
+Layout (one row per particle, always three coordinates; 2-D runs in the x-z plane with y = 0):
+  S  [n, 8]  x y z vx vy vz rho p      (one 64-byte cache line per particle)
+  S0 [n, 7]  x y z vx vy vz rho at the start of the step (symplectic)
+  A  [n, 5]  ax ay az drho/dt viscdt
+Particles are re-sorted by cell before every interaction, so a cell's particles are
+contiguous and a row of three cells along x is one contiguous range (9 ranges per particle
+in 3-D, 3 in 2-D). The pair loop is a gather: each particle sums its own neighbours, so the
+parallel loop writes only its own rows (no races, no atomics).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numba as nb
+import numpy as np
+
+from .physics import (artificial_viscosity, continuity, diffusion_fourtakas, diffusion_molteni,
+                      laminar_viscosity, pressure_gradient, sps_tau, tait_pressure, wendland_fac,
+                      wendland_w)
+
+FLUID = 0   # particle kinds (int8)
+BOUND = 1   # fixed dynamic boundary particle (DBC)
+# kinds >= 2 are reserved for bodies (envelope particles with prescribed motion); see solver.py
+
+# indices into the float parameter vector `par`
+P_H, P_INV_H, P_FOUR_H2, P_CGRAD, P_ETA2, P_MASS, P_RHO0, P_B, P_ALPHA_H_CS, P_FOUR_NU, \
+    P_KH_CS, P_HYD, P_BFAC, P_SMAG, P_BLIN, P_GX, P_GY, P_GZ, P_WALPHA = range(19)
+N_PAR = 19
+
+# load-balance weights: a boundary particle sums only continuity from fluid neighbours
+W_FLUID, W_BOUND = 1.0, 0.35
+
+VISC_ARTIFICIAL, VISC_LAMINAR, VISC_LAMINAR_SPS = 0, 1, 2
+DDT_NONE, DDT_MOLTENI, DDT_FOURTAKAS = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Features:
+    """What a scene uses; each distinct value compiles (once, then cached) its own kernels."""
+    dim: int
+    visc: int
+    ddt: int
+    periodic: tuple  # three bools (x, y, z) in internal axes
+    parallel: bool
+    bodies: bool = False  # seam for FSI envelopes; no kernel variant yet
+
+    def describe(self) -> str:
+        v = ("artificial", "laminar", "laminar_sps")[self.visc]
+        d = ("none", "molteni", "fourtakas")[self.ddt]
+        p = "".join(a for a, f in zip("xyz", self.periodic) if f) or "none"
+        return f"{self.dim}D visc={v} ddt={d} periodic={p} {'parallel' if self.parallel else 'serial'}"
+
+
+@dataclass
+class Kernels:
+    interact: object
+    bin_sort: object
+    predictor: object
+    corrector: object
+    sps_update: object
+
+
+@lru_cache(maxsize=None)
+def kernels_for(f: Features) -> Kernels:
+    return Kernels(_make_interaction(f.dim, f.visc, f.ddt, *f.periodic, f.parallel),
+                   _make_bin_sort(*f.periodic), predictor, corrector, sps_update)
+
+
+# ---------------------------------------------------------------- pair interaction
+def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
+    TWO_D = dim == 2
+    VISC = visc
+    DDT = ddt
+    SPS = visc == VISC_LAMINAR_SPS
+    PX, PY, PZ = bool(px), bool(py), bool(pz)
+
+    @nb.njit(cache=True, parallel=parallel, nogil=True)
+    def interact(S, kind, cellid, cstart, ng, lg, par, seg, A, tau, gv):
+        nx = ng[0]
+        ny = ng[1]
+        nz = ng[2]
+        lx = lg[0]
+        ly = lg[1]
+        lz = lg[2]
+        inv_h = par[P_INV_H]
+        four_h2 = par[P_FOUR_H2]
+        tiny = 1e-12 * four_h2
+        c_grad = par[P_CGRAD]
+        eta2 = par[P_ETA2]
+        m = par[P_MASS]
+        ah = par[P_ALPHA_H_CS]
+        four_nu = par[P_FOUR_NU]
+        khcs = par[P_KH_CS]
+        hyd = par[P_HYD]
+        bfac = par[P_BFAC]
+        gx = par[P_GX]
+        gy = par[P_GY]
+        gz = par[P_GZ]
+        nseg = seg.shape[0] - 1
+        for t in nb.prange(nseg):
+            # per-thread scratch: candidate ranges and their periodic image shifts
+            rs = np.empty(27, np.int64)
+            re = np.empty(27, np.int64)
+            sxa = np.zeros(27)
+            sya = np.zeros(27)
+            sza = np.zeros(27)
+            for a in range(seg[t], seg[t + 1]):
+                c = cellid[a]
+                cx = c % nx
+                cy = (c // nx) % ny
+                cz = c // (nx * ny)
+                nr = 0
+                for dz in range(-1, 2):
+                    iz = cz + dz
+                    shz = 0.0
+                    if PZ:
+                        if iz < 0:
+                            iz += nz
+                            shz = lz
+                        elif iz >= nz:
+                            iz -= nz
+                            shz = -lz
+                    elif iz < 0 or iz >= nz:
+                        continue
+                    for dy in range(-1, 2):
+                        if TWO_D and dy != 0:
+                            continue
+                        iy = cy + dy
+                        shy = 0.0
+                        if PY:
+                            if iy < 0:
+                                iy += ny
+                                shy = ly
+                            elif iy >= ny:
+                                iy -= ny
+                                shy = -ly
+                        elif iy < 0 or iy >= ny:
+                            continue
+                        row = (iz * ny + iy) * nx
+                        if PX:
+                            for dx in range(-1, 2):
+                                ix = cx + dx
+                                shx = 0.0
+                                if ix < 0:
+                                    ix += nx
+                                    shx = lx
+                                elif ix >= nx:
+                                    ix -= nx
+                                    shx = -lx
+                                rs[nr] = cstart[row + ix]
+                                re[nr] = cstart[row + ix + 1]
+                                sxa[nr] = shx
+                                sya[nr] = shy
+                                sza[nr] = shz
+                                nr += 1
+                        else:
+                            x0 = cx - 1 if cx > 0 else 0
+                            x1 = cx + 1 if cx < nx - 1 else nx - 1
+                            rs[nr] = cstart[row + x0]
+                            re[nr] = cstart[row + x1 + 1]
+                            sya[nr] = shy
+                            sza[nr] = shz
+                            nr += 1
+                xa = S[a, 0]
+                ya = S[a, 1]
+                za = S[a, 2]
+                vxa = S[a, 3]
+                vya = S[a, 4]
+                vza = S[a, 5]
+                rhoa = S[a, 6]
+                pa = S[a, 7]
+                dr = 0.0
+                vdt = 0.0
+                if kind[a] == FLUID:
+                    axa = 0.0
+                    aya = 0.0
+                    aza = 0.0
+                    if SPS:
+                        t0 = tau[a, 0]
+                        t1 = tau[a, 1]
+                        t2 = tau[a, 2]
+                        t3 = tau[a, 3]
+                        t4 = tau[a, 4]
+                        t5 = tau[a, 5]
+                        gxx = 0.0
+                        gyy = 0.0
+                        gzz = 0.0
+                        gxy = 0.0
+                        gxz = 0.0
+                        gyz = 0.0
+                    for r in range(nr):
+                        shx = sxa[r]
+                        shy = sya[r]
+                        shz = sza[r]
+                        for b in range(rs[r], re[r]):
+                            ddx = xa - S[b, 0]
+                            ddy = ya - S[b, 1]
+                            ddz = za - S[b, 2]
+                            if PX:
+                                ddx += shx
+                            if PY:
+                                ddy += shy
+                            if PZ:
+                                ddz += shz
+                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                            if r2 >= four_h2 or r2 < tiny:
+                                continue
+                            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
+                            frx = fac * ddx
+                            fry = fac * ddy
+                            frz = fac * ddz
+                            dvx = vxa - S[b, 3]
+                            dvy = vya - S[b, 4]
+                            dvz = vza - S[b, 5]
+                            rhob = S[b, 6]
+                            pb = S[b, 7]
+                            r2e = r2 + eta2
+                            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
+                            fluid_b = kind[b] == FLUID
+                            dr += continuity(m, dvx * frx + dvy * fry + dvz * frz, rhoa, rhob)
+                            if DDT == DDT_MOLTENI:
+                                if fluid_b:
+                                    dr += diffusion_molteni(khcs, m, rhoa, rhob, fac * r2, r2e)
+                            elif DDT == DDT_FOURTAKAS:
+                                if fluid_b:
+                                    dr += diffusion_fourtakas(
+                                        khcs, m, rhoa, rhob, fac * r2, r2e,
+                                        -hyd * (gx * ddx + gy * ddy + gz * ddz))
+                            vf = 1.0 if fluid_b else bfac
+                            pf = pressure_gradient(m, pa, pb, rhoa, rhob)
+                            if VISC == VISC_ARTIFICIAL:
+                                pf += vf * artificial_viscosity(m, ah, vdotr, r2e, rhoa, rhob)
+                            axa += pf * frx
+                            aya += pf * fry
+                            aza += pf * frz
+                            if VISC != VISC_ARTIFICIAL:
+                                lv = vf * laminar_viscosity(m, four_nu, fac * r2, r2e, rhoa, rhob)
+                                axa += lv * dvx
+                                aya += lv * dvy
+                                aza += lv * dvz
+                            if SPS:
+                                if fluid_b:
+                                    sxx = t0 + tau[b, 0]
+                                    syy = t1 + tau[b, 1]
+                                    szz = t2 + tau[b, 2]
+                                    sxy = t3 + tau[b, 3]
+                                    sxz = t4 + tau[b, 4]
+                                    syz = t5 + tau[b, 5]
+                                    axa += m * (sxx * frx + sxy * fry + sxz * frz)
+                                    aya += m * (sxy * frx + syy * fry + syz * frz)
+                                    aza += m * (sxz * frx + syz * fry + szz * frz)
+                                    vol = -m / rhob
+                                    dv = dvx * vol
+                                    gxx += dv * frx
+                                    gxy += dv * fry
+                                    gxz += dv * frz
+                                    dv = dvy * vol
+                                    gxy += dv * frx
+                                    gyy += dv * fry
+                                    gyz += dv * frz
+                                    dv = dvz * vol
+                                    gxz += dv * frx
+                                    gyz += dv * fry
+                                    gzz += dv * frz
+                            w = abs(vdotr) / r2e
+                            if w > vdt:
+                                vdt = w
+                    A[a, 0] = axa + gx
+                    A[a, 1] = aya + gy
+                    A[a, 2] = aza + gz
+                    if SPS:
+                        gv[a, 0] = gxx
+                        gv[a, 1] = gyy
+                        gv[a, 2] = gzz
+                        gv[a, 3] = gxy
+                        gv[a, 4] = gxz
+                        gv[a, 5] = gyz
+                else:
+                    # DBC boundary particle: continuity (and the dt criterion) from fluid only
+                    for r in range(nr):
+                        shx = sxa[r]
+                        shy = sya[r]
+                        shz = sza[r]
+                        for b in range(rs[r], re[r]):
+                            if kind[b] != FLUID:
+                                continue
+                            ddx = xa - S[b, 0]
+                            ddy = ya - S[b, 1]
+                            ddz = za - S[b, 2]
+                            if PX:
+                                ddx += shx
+                            if PY:
+                                ddy += shy
+                            if PZ:
+                                ddz += shz
+                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                            if r2 >= four_h2 or r2 < tiny:
+                                continue
+                            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
+                            dvx = vxa - S[b, 3]
+                            dvy = vya - S[b, 4]
+                            dvz = vza - S[b, 5]
+                            dr += continuity(m, fac * (dvx * ddx + dvy * ddy + dvz * ddz),
+                                             rhoa, S[b, 6])
+                            w = abs(dvx * ddx + dvy * ddy + dvz * ddz) / (r2 + eta2)
+                            if w > vdt:
+                                vdt = w
+                    A[a, 0] = 0.0
+                    A[a, 1] = 0.0
+                    A[a, 2] = 0.0
+                A[a, 3] = dr
+                A[a, 4] = vdt
+
+    return interact
+
+
+@nb.njit(cache=True)
+def sps_update(tau, gv, S, kind, n, smag, blin):
+    """SPS stress (per rho) from the velocity gradient of the last interaction; used by the next
+    one (one evaluation of lag, as DualSPHysics does, so SPS costs no extra neighbour pass)."""
+    for i in range(n):
+        if kind[i] == FLUID:
+            t = sps_tau(gv[i, 0], gv[i, 1], gv[i, 2], gv[i, 3], gv[i, 4], gv[i, 5], S[i, 6],
+                        smag, blin)
+            for k in range(6):
+                tau[i, k] = t[k]
+        else:
+            for k in range(6):
+                tau[i, k] = 0.0
+
+
+# ---------------------------------------------------------------- cell list (counting sort)
+def _make_bin_sort(px, py, pz):
+    PX, PY, PZ = bool(px), bool(py), bool(pz)
+
+    @nb.njit(cache=True)
+    def bin_sort(n, S, S0, with_s0, kind, ids, tau, with_tau, cell, perm, counts, cstart,
+                 cellid, scratch, iscratch, dmin, dmax, icell, ng, lg, par, seg):
+        """Wrap periodic axes, bin by cell, drop particles outside the domain (sorted to the
+        end, counted), reorder every per-particle array by cell, refresh pressure (EOS),
+        and split the particles into len(seg)-1 segments of equal estimated work.
+        Returns (n_kept, fluid_removed, boundary_removed, non_finite)."""
+        nx = ng[0]
+        ny = ng[1]
+        nz = ng[2]
+        ncells = nx * ny * nz
+        for c in range(ncells + 1):
+            counts[c] = 0
+        nonfinite = 0
+        for i in range(n):
+            x = S[i, 0]
+            y = S[i, 1]
+            z = S[i, 2]
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                cell[i] = ncells
+                counts[ncells] += 1
+                nonfinite += 1
+                continue
+            if PX:
+                x = dmin[0] + (x - dmin[0]) % lg[0]
+                S[i, 0] = x
+            if PY:
+                y = dmin[1] + (y - dmin[1]) % lg[1]
+                S[i, 1] = y
+            if PZ:
+                z = dmin[2] + (z - dmin[2]) % lg[2]
+                S[i, 2] = z
+            if (x < dmin[0] or x > dmax[0] or y < dmin[1] or y > dmax[1]
+                    or z < dmin[2] or z > dmax[2]):
+                cell[i] = ncells
+                counts[ncells] += 1
+                continue
+            ix = min(int((x - dmin[0]) * icell[0]), nx - 1)
+            iy = min(int((y - dmin[1]) * icell[1]), ny - 1)
+            iz = min(int((z - dmin[2]) * icell[2]), nz - 1)
+            c = ix + nx * (iy + ny * iz)
+            cell[i] = c
+            counts[c] += 1
+        cstart[0] = 0
+        for c in range(ncells + 1):
+            cstart[c + 1] = cstart[c] + counts[c]
+            counts[c] = cstart[c]
+        for i in range(n):
+            c = cell[i]
+            perm[counts[c]] = i
+            counts[c] += 1
+        kept = cstart[ncells]
+        fl_rm = 0
+        bd_rm = 0
+        for k in range(kept, n):
+            if kind[perm[k]] == FLUID:
+                fl_rm += 1
+            else:
+                bd_rm += 1
+        # reorder (through one scratch buffer, array by array)
+        for k in range(kept):
+            p = perm[k]
+            for j in range(8):
+                scratch[k, j] = S[p, j]
+        rho0 = par[P_RHO0]
+        b_tait = par[P_B]
+        for k in range(kept):
+            for j in range(7):
+                S[k, j] = scratch[k, j]
+            S[k, 7] = tait_pressure(scratch[k, 6], rho0, b_tait)
+        if with_s0:
+            for k in range(kept):
+                p = perm[k]
+                for j in range(7):
+                    scratch[k, j] = S0[p, j]
+            for k in range(kept):
+                for j in range(7):
+                    S0[k, j] = scratch[k, j]
+        if with_tau:
+            for k in range(kept):
+                p = perm[k]
+                for j in range(6):
+                    scratch[k, j] = tau[p, j]
+            for k in range(kept):
+                for j in range(6):
+                    tau[k, j] = scratch[k, j]
+        for k in range(kept):
+            iscratch[k] = ids[perm[k]]
+        for k in range(kept):
+            ids[k] = iscratch[k]
+        for k in range(kept):
+            iscratch[k] = kind[perm[k]]
+        for k in range(kept):
+            kind[k] = iscratch[k]
+            cellid[k] = cell[perm[k]]
+        # equal-work segments over the cell-sorted order (not a static split by index, which
+        # would hand one thread the cheap wall-only cells)
+        nseg = seg.shape[0] - 1
+        total = 0.0
+        for k in range(kept):
+            total += W_FLUID if kind[k] == FLUID else W_BOUND
+        seg[0] = 0
+        acc = 0.0
+        t = 1
+        for k in range(kept):
+            acc += W_FLUID if kind[k] == FLUID else W_BOUND
+            while t < nseg and acc >= total * t / nseg:
+                seg[t] = k + 1
+                t += 1
+        while t <= nseg:
+            seg[t] = kept
+            t += 1
+        return kept, fl_rm, bd_rm, nonfinite
+
+    return bin_sort
+
+
+# ---------------------------------------------------------------- symplectic integration
+@nb.njit(cache=True)
+def predictor(S, S0, A, kind, n, dt, rho0):
+    """Half step with the forces at t^n: r, v, rho to t^{n+1/2}; keeps t^n in S0."""
+    h = 0.5 * dt
+    for i in range(n):
+        for k in range(7):
+            S0[i, k] = S[i, k]
+        rho = S[i, 6] + h * A[i, 3]
+        if kind[i] == FLUID:
+            for k in range(3):
+                S[i, k] += h * S[i, 3 + k]
+                S[i, 3 + k] += h * A[i, k]
+            S[i, 6] = rho
+        else:
+            # DBC: boundary density may not fall below rho0 (it would attract fluid)
+            S[i, 6] = rho if rho > rho0 else rho0
+
+
+@nb.njit(cache=True)
+def corrector(S, S0, A, kind, n, dt, rho0):
+    """Full step with the forces at t^{n+1/2} (DualSPHysics' symplectic corrector).
+    Returns (fluid rho min, fluid rho max, max fluid speed^2, count of non-finite values)."""
+    rmin = np.inf
+    rmax = -np.inf
+    v2max = 0.0
+    bad = 0
+    for i in range(n):
+        eps = -(A[i, 3] / S[i, 6]) * dt
+        rho = S0[i, 6] * (2.0 - eps) / (2.0 + eps)
+        if kind[i] == FLUID:
+            v2 = 0.0
+            for k in range(3):
+                v1 = S0[i, 3 + k] + dt * A[i, k]
+                S[i, k] = S0[i, k] + 0.5 * dt * (S0[i, 3 + k] + v1)
+                S[i, 3 + k] = v1
+                v2 += v1 * v1
+            S[i, 6] = rho
+            if not (math.isfinite(v2) and math.isfinite(rho)
+                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])):
+                bad += 1
+                continue
+            if rho < rmin:
+                rmin = rho
+            if rho > rmax:
+                rmax = rho
+            if v2 > v2max:
+                v2max = v2
+        else:
+            if not math.isfinite(rho):
+                bad += 1
+            S[i, 6] = rho if rho > rho0 else rho0
+    return rmin, rmax, v2max, bad
+
+
+@nb.njit(cache=True)
+def dt_inputs(A, kind, n):
+    """(max |a|^2 over fluid, max viscdt over all particles) for the variable time step."""
+    a2 = 0.0
+    vd = 0.0
+    for i in range(n):
+        if A[i, 4] > vd:
+            vd = A[i, 4]
+        if kind[i] == FLUID:
+            s = A[i, 0] * A[i, 0] + A[i, 1] * A[i, 1] + A[i, 2] * A[i, 2]
+            if s > a2 or not math.isfinite(s):
+                a2 = s
+    return a2, vd
+
+
+# ---------------------------------------------------------------- probes
+@nb.njit(cache=True)
+def interpolate(points, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, out):
+    """Shepard-normalised kernel interpolation over fluid particles at each point.
+    out[j] = (fluid volume fraction sum V W, P, vx, vy, vz); P and v are NaN where no fluid."""
+    nx = ng[0]
+    ny = ng[1]
+    nz = ng[2]
+    four_h2 = par[P_FOUR_H2]
+    inv_h = par[P_INV_H]
+    alpha = par[P_WALPHA]
+    m = par[P_MASS]
+    for j in range(points.shape[0]):
+        p = np.empty(3)
+        ic = np.empty(3, np.int64)
+        inside = True
+        for k in range(3):
+            x = points[j, k]
+            if per[k]:
+                x = dmin[k] + (x - dmin[k]) % lg[k]
+            elif x < dmin[k] or x > dmax[k]:
+                inside = False
+            p[k] = x
+            ic[k] = min(max(int((x - dmin[k]) * icell[k]), 0), ng[k] - 1)
+        sw = 0.0
+        sp = 0.0
+        svx = 0.0
+        svy = 0.0
+        svz = 0.0
+        if inside:
+            for dz in range(-1, 2):
+                iz = ic[2] + dz
+                shz = 0.0
+                if iz < 0 or iz >= nz:
+                    if not per[2]:
+                        continue
+                    shz = lg[2] if iz < 0 else -lg[2]
+                    iz = iz % nz
+                for dy in range(-1, 2):
+                    iy = ic[1] + dy
+                    shy = 0.0
+                    if iy < 0 or iy >= ny:
+                        if not per[1] or ny < 3:
+                            continue
+                        shy = lg[1] if iy < 0 else -lg[1]
+                        iy = iy % ny
+                    for dx in range(-1, 2):
+                        ix = ic[0] + dx
+                        shx = 0.0
+                        if ix < 0 or ix >= nx:
+                            if not per[0]:
+                                continue
+                            shx = lg[0] if ix < 0 else -lg[0]
+                            ix = ix % nx
+                        c = ix + nx * (iy + ny * iz)
+                        for b in range(cstart[c], cstart[c + 1]):
+                            if kind[b] != FLUID:
+                                continue
+                            ddx = p[0] - S[b, 0] + shx
+                            ddy = p[1] - S[b, 1] + shy
+                            ddz = p[2] - S[b, 2] + shz
+                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                            if r2 >= four_h2:
+                                continue
+                            w = wendland_w(math.sqrt(r2) * inv_h, alpha) * m / S[b, 6]
+                            sw += w
+                            sp += w * S[b, 7]
+                            svx += w * S[b, 3]
+                            svy += w * S[b, 4]
+                            svz += w * S[b, 5]
+        out[j, 0] = sw
+        if sw > 0.0:
+            out[j, 1] = sp / sw
+            out[j, 2] = svx / sw
+            out[j, 3] = svy / sw
+            out[j, 4] = svz / sw
+        else:
+            for k in range(1, 5):
+                out[j, k] = np.nan

@@ -1,0 +1,180 @@
+"""The `[fluid]` case section: keys, units, defaults (FLUID_SECTION) and its normalisation.
+
+Owns the schema only; `normalise()` fills the dimension-dependent defaults (gravity, domain)
+that a static default cannot express. docs/fluid.md documents the same keys for users.
+"""
+from __future__ import annotations
+
+import math
+
+from protocol.schema import (CaseError, Table, TableMap, optional, required, positive,
+                             non_negative, in_unit_interval)
+
+FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
+AXES = ("x", "y", "z")
+
+VISCOSITY = Table({
+    "model": optional(str, "artificial", "artificial (Monaghan), laminar (Lo & Shao) or "
+                      "laminar_sps (Lo & Shao + SPS Smagorinsky turbulence)",
+                      choices=("artificial", "laminar", "laminar_sps")),
+    "alpha": optional(float, 0.1, "Monaghan artificial viscosity coefficient", check=non_negative,
+                      expect="non-negative"),
+    "nu": optional(float, 1.0e-6, "kinematic viscosity for laminar models", unit="m^2/s",
+                   check=non_negative, expect="non-negative"),
+    "smagorinsky": optional(float, 0.12, "SPS Smagorinsky constant Cs", check=non_negative,
+                            expect="non-negative"),
+    "blin": optional(float, 0.00066, "SPS constant CI (isotropic part)", check=non_negative,
+                     expect="non-negative"),
+    "boundary_factor": optional(float, 1.0, "multiplies the viscosity of fluid-boundary pairs",
+                                check=non_negative, expect="non-negative"),
+}, doc="viscosity model")
+
+DIFFUSION = Table({
+    "model": optional(str, "fourtakas", "density diffusion term: fourtakas (Fourtakas et al. "
+                      "2019), molteni (Molteni & Colagrossi 2009 delta-SPH) or none",
+                      choices=("fourtakas", "molteni", "none")),
+    "delta": optional(float, 0.1, "diffusion coefficient delta", check=in_unit_interval,
+                      expect="in [0, 1]"),
+}, doc="density diffusion")
+
+DOMAIN = Table({
+    "min": optional(list, [], "lower corner; empty = particle bounding box grown by margin",
+                    unit="m", item=float),
+    "max": optional(list, [], "upper corner; empty = particle bounding box grown by margin",
+                    unit="m", item=float),
+    "margin": optional(float, 0.1, "automatic bounds: grow the bounding box by this fraction "
+                       "of its size on every side", check=non_negative, expect="non-negative"),
+    "periodic": optional(list, [], "periodic axes, e.g. [\"x\", \"y\"]; their min/max must be "
+                         "given", item=str, choices=AXES),
+}, doc="simulation domain; fluid particles that leave it are removed and counted")
+
+BOX = Table({
+    "kind": optional(str, "tank", "tank: walls outside [min, max] (the inner faces); block: a "
+                     "solid obstacle whose outer faces are [min, max]", choices=("tank", "block")),
+    "min": required(list, "lower corner (tank: inner face)", unit="m", item=float),
+    "max": required(list, "upper corner (tank: inner face)", unit="m", item=float),
+    "layers": optional(int, 3, "boundary particle layers in each wall", check=positive,
+                       expect="positive"),
+    "open": optional(list, [], "tank faces left without wall, of x- x+ y- y+ z- z+",
+                     item=str, choices=FACES),
+}, doc="walls and obstacles made of dynamic boundary particles (DBC)")
+
+FILL = Table({
+    "min": required(list, "lower corner", unit="m", item=float),
+    "max": required(list, "upper corner", unit="m", item=float),
+    "velocity": optional(list, [], "initial velocity; empty = at rest", unit="m/s", item=float),
+    "surface": optional(float, None, "free-surface level for the initial hydrostatic density; "
+                        "default: the fill's top", unit="m"),
+    "hydrostatic": optional(bool, True, "start with hydrostatic density (else rho0)"),
+}, doc="fluid regions; particles overlapping boundary particles are dropped")
+
+PROBE = Table({
+    "kind": required(str, "pressure (Pa), velocity (m/s) or elevation (free-surface gauge, m)",
+                     choices=("pressure", "velocity", "elevation")),
+    "point": required(list, "where; elevation gauges give the horizontal position only "
+                      "(x in 2-D, x y in 3-D)", unit="m", item=float),
+}, doc="one probe")
+
+LIMITS = Table({
+    "rho_min": optional(float, 0.7, "fluid density below rho_min*rho0 is divergence",
+                        check=positive, expect="positive"),
+    "rho_max": optional(float, 1.3, "fluid density above rho_max*rho0 is divergence",
+                        check=positive, expect="positive"),
+    "max_lost_fraction": optional(float, 0.05, "losing more than this fraction of the fluid "
+                                  "particles is divergence", check=in_unit_interval,
+                                  expect="in [0, 1]"),
+    "dt_min_ratio": optional(float, 1e-3, "a stable dt below this fraction of the first one "
+                             "is a collapsing time step", check=positive, expect="positive"),
+    "mach_max": optional(float, 1.0, "a fluid speed above mach_max * speed of sound is "
+                         "divergence", check=positive, expect="positive"),
+}, doc="divergence detection (FluidDivergence)")
+
+FLUID_SECTION = Table({
+    "dimensions": required(int, "2 (x-z plane, z up) or 3", check=lambda d: d in (2, 3),
+                           expect="2 or 3"),
+    "dp": required(float, "initial particle spacing", unit="m", check=positive,
+                   expect="positive"),
+    "coefh": optional(float, 1.0, "smoothing length h = coefh * sqrt(dimensions) * dp "
+                      "(DualSPHysics convention)", check=positive, expect="positive"),
+    "coefsound": optional(float, 20.0, "speed of sound cs = coefsound * sqrt(|g| h_swl)",
+                          check=positive, expect="positive"),
+    "h_swl": optional(float, 0.0, "still-water height for cs; 0 = tallest fill", unit="m",
+                      check=non_negative, expect="non-negative"),
+    "cfl": optional(float, 0.2, "CFL number of the variable time step", check=positive,
+                    expect="positive"),
+    "rho0": optional(float, 1000.0, "reference density (Tait EOS, gamma = 7)", unit="kg/m^3",
+                     check=positive, expect="positive"),
+    "gravity": optional(list, [], "gravity vector; empty = -9.81 m/s^2 along the last axis",
+                        unit="m/s^2", item=float),
+    "viscosity": optional(VISCOSITY, {}, "viscosity model"),
+    "density_diffusion": optional(DIFFUSION, {}, "density diffusion"),
+    "domain": optional(DOMAIN, {}, "domain bounds and periodic axes"),
+    "boxes": optional(list, [], "tanks and obstacles of boundary particles", item=BOX),
+    "fills": optional(list, [], "fluid regions", item=FILL),
+    "probes": optional(TableMap(PROBE), {}, "named probes"),
+    "probe_rate": optional(float, 100.0, "probe sampling rate", unit="Hz", check=positive,
+                           expect="positive"),
+    "limits": optional(LIMITS, {}, "divergence detection"),
+    "threads": optional(int, 0, "Numba threads; 0 = Numba's default (NUMBA_NUM_THREADS)",
+                        check=non_negative, expect="non-negative"),
+}, doc="weakly compressible SPH fluid (fluid_node.sph)")
+
+
+def normalise(section: dict, origin: str = "fluid section", where: str = "fluid") -> dict:
+    """Validate a raw or already validated section and resolve dimension-dependent defaults.
+
+    Returns a new dict (the input is not modified). Errors are CaseError naming the key.
+    """
+    from protocol.schema import validate
+    s = validate(FLUID_SECTION, section, where, origin)
+    d = s["dimensions"]
+    p = f"{where}." if where else ""
+
+    def vec(value, key, n=d):
+        if len(value) != n:
+            raise CaseError(f"{origin}: {p}{key} must have {n} components in {d}-D, got "
+                            f"{len(value)}")
+        return [float(v) for v in value]
+
+    s["gravity"] = vec(s["gravity"], "gravity") if s["gravity"] else [0.0] * (d - 1) + [-9.81]
+    dom = s["domain"]
+    for k in ("min", "max"):
+        if dom[k]:
+            dom[k] = vec(dom[k], f"domain.{k}")
+    axes = AXES[:d] if d == 3 else ("x", "z")
+    per = []
+    for a in dom["periodic"]:
+        if a not in axes:
+            raise CaseError(f"{origin}: {p}domain.periodic: axis {a!r} does not exist in {d}-D "
+                            f"(axes {', '.join(axes)})")
+        if not (dom["min"] and dom["max"]):
+            raise CaseError(f"{origin}: {p}domain.periodic needs domain.min and domain.max")
+        per.append(axes.index(a))
+    dom["periodic_index"] = sorted(set(per))
+    faces = FACES[:2] + FACES[4:] if d == 2 else FACES
+    for i, b in enumerate(s["boxes"]):
+        b["min"], b["max"] = vec(b["min"], f"boxes[{i}].min"), vec(b["max"], f"boxes[{i}].max")
+        for f in b["open"]:
+            if f not in faces:
+                raise CaseError(f"{origin}: {p}boxes[{i}].open: face {f!r} does not exist in "
+                                f"{d}-D (faces {', '.join(faces)})")
+        if any(hi <= lo for lo, hi in zip(b["min"], b["max"])):
+            raise CaseError(f"{origin}: {p}boxes[{i}]: max must exceed min on every axis")
+    for i, f in enumerate(s["fills"]):
+        f["min"], f["max"] = vec(f["min"], f"fills[{i}].min"), vec(f["max"], f"fills[{i}].max")
+        f["velocity"] = vec(f["velocity"], f"fills[{i}].velocity") if f["velocity"] else [0.0] * d
+        if any(hi <= lo for lo, hi in zip(f["min"], f["max"])):
+            raise CaseError(f"{origin}: {p}fills[{i}]: max must exceed min on every axis")
+    if not s["fills"]:
+        raise CaseError(f"{origin}: {p}fills: at least one fluid region is needed")
+    for name, pr in s["probes"].items():
+        n = d - 1 if pr["kind"] == "elevation" else d
+        pr["point"] = vec(pr["point"], f"probes.{name}.point", n)
+    lim = s["limits"]
+    if lim["rho_min"] >= 1.0 or lim["rho_max"] <= 1.0:
+        raise CaseError(f"{origin}: {p}limits: need rho_min < 1 < rho_max (fractions of rho0)")
+    if math.sqrt(sum(g * g for g in s["gravity"])) == 0.0 and s["h_swl"] == 0.0:
+        # cs = coefsound sqrt(|g| h) would be zero: make the user say what the scale is
+        raise CaseError(f"{origin}: {p}h_swl: without gravity give the speed-of-sound scale "
+                        f"as h_swl (cs = coefsound * sqrt(9.81 * h_swl))")
+    return s

@@ -1,0 +1,395 @@
+"""FluidSolver: the solver API the fluid node drives (set up from the [fluid] section, stable
+time step, one symplectic step, probes, diagnostics) and FluidDivergence.
+
+Owns the particle arrays and the step sequence; the physics lives in physics.py, the
+specialised kernels in scheme.py, particle generation in geometry.py.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time as _time
+
+import numba as nb
+import numpy as np
+
+from . import scheme as sc
+from .geometry import build, to3
+from .section import normalise
+
+
+class FluidDivergence(RuntimeError):
+    """The fluid solution has gone bad; the message says what (and `reason` in one word:
+    'nonfinite', 'density', 'speed', 'lost', 'dt'). Raised before the bad state is sampled."""
+
+    def __init__(self, reason: str, message: str, time: float, step: int):
+        super().__init__(f"fluid diverged at t = {time:.6g} s, step {step}: {message}")
+        self.reason, self.time, self.step = reason, time, step
+
+
+class FluidSolver:
+    """Weakly compressible SPH (DualSPHysics-style) on one section of the case.
+
+    solver = FluidSolver(section)      # raw or validated [fluid] table
+    while solver.time < t_end:
+        solver.step(solver.stable_dt())
+        if solver.probes_due(): write(solver.sample_probes())
+    """
+
+    def __init__(self, section: dict, origin: str = "fluid section"):
+        s = self.section = normalise(section, origin)
+        self.dim = d = s["dimensions"]
+        self.dp = dp = s["dp"]
+        self.h = h = s["coefh"] * math.sqrt(d) * dp
+        self.rho0 = rho0 = s["rho0"]
+        self.gravity = to3(s["gravity"], d)
+        g_mag = float(np.linalg.norm(self.gravity))
+        self.cfl = s["cfl"]
+        h_swl = s["h_swl"]
+        if h_swl == 0.0:
+            tops = [f["max"][-1] for f in s["fills"]]
+            bots = [f["min"][-1] for f in s["fills"]]
+            h_swl = max(tops) - min(bots)
+        self.h_swl = h_swl
+        self.cs = s["coefsound"] * math.sqrt((g_mag if g_mag > 0 else 9.81) * h_swl)
+        self.b_tait = self.cs ** 2 * rho0 / 7.0
+        self.mass = rho0 * dp ** d
+
+        visc = s["viscosity"]
+        ddt = s["density_diffusion"]
+        threads = s["threads"] or nb.config.NUMBA_NUM_THREADS
+        self.threads = min(threads, nb.config.NUMBA_NUM_THREADS)
+        dom = s["domain"]
+        periodic = [False, False, False]
+        for k in dom["periodic_index"]:
+            periodic[k if d == 3 else (0, 2)[k]] = True
+        self.features = sc.Features(
+            dim=d,
+            visc={"artificial": 0, "laminar": 1, "laminar_sps": 2}[visc["model"]],
+            ddt={"none": 0, "molteni": 1, "fourtakas": 2}[ddt["model"]],
+            periodic=tuple(periodic), parallel=self.threads > 1)
+
+        # ---- particles
+        geo = build(s, rho0, self.b_tait, g_mag)
+        self.notes = list(geo.notes)
+        pos = geo.pos
+        if dom["min"] and dom["max"]:
+            dmin, dmax = to3(dom["min"], d), to3(dom["max"], d)
+        else:
+            lo, hi = pos.min(axis=0), pos.max(axis=0)
+            grow = dom["margin"] * (hi - lo) + 2 * h
+            dmin = to3(dom["min"], d) if dom["min"] else lo - grow
+            dmax = to3(dom["max"], d) if dom["max"] else hi + grow
+        if d == 2:
+            dmin[1], dmax[1] = -0.5 * dp, 0.5 * dp
+        self.dmin, self.dmax = dmin, dmax
+        inside = np.all((pos >= dmin) & (pos <= dmax), axis=1)
+        if not inside.all():
+            self.notes.append(f"{int((~inside).sum())} generated particles outside the domain "
+                              "were not created")
+        pos, vel, rho, kind = pos[inside], geo.vel[inside], geo.rho[inside], geo.kind[inside]
+
+        # ---- grid: cells of at least 2h (exactly L/n on periodic axes)
+        ng = np.ones(3, np.int64)
+        csize = np.empty(3)
+        length = dmax - dmin
+        for k in range(3):
+            if d == 2 and k == 1:
+                ng[k], csize[k] = 1, length[k]
+                continue
+            if periodic[k]:
+                ng[k] = int(length[k] // (2 * h))
+                if ng[k] < 3:
+                    raise ValueError(f"periodic axis {'xyz'[k]}: the domain length "
+                                     f"{length[k]:g} m must be at least 6 h = {6 * h:g} m")
+                csize[k] = length[k] / ng[k]
+            else:
+                ng[k] = max(1, int(math.ceil(length[k] / (2 * h))))
+                csize[k] = 2 * h
+        self._ng, self._lg, self._icell = ng, length.copy(), 1.0 / csize
+        ncells = int(ng.prod())
+        if ncells > 2 ** 31:
+            raise ValueError(f"{ncells} cells: the domain is too large for dp = {dp}")
+
+        # ---- arrays (capacity = initial count: particles are only ever removed)
+        n = len(pos)
+        self.n = n
+        self.n_initial_fluid = int((kind == sc.FLUID).sum())
+        self.n_boundary = n - self.n_initial_fluid
+        if self.n_initial_fluid == 0:
+            raise ValueError("no fluid particles were generated (check fills and dp)")
+        self.S = np.zeros((n, 8))
+        self.S[:, 0:3], self.S[:, 3:6], self.S[:, 6] = pos, vel, rho
+        self.S0 = np.zeros((n, 7))
+        self.A = np.zeros((n, 5))
+        self.kind = kind.astype(np.int8)
+        self.ids = np.arange(n, dtype=np.int64)
+        sps = self.features.visc == sc.VISC_LAMINAR_SPS
+        self.tau = np.zeros((n if sps else 1, 6))
+        self.gv = np.zeros((n if sps else 1, 6))
+        self._cell = np.empty(n, np.int64)
+        self._perm = np.empty(n, np.int64)
+        self._cellid = np.empty(n, np.int64)
+        self._scratch = np.empty((n, 8))
+        self._iscratch = np.empty(n, np.int64)
+        self._counts = np.empty(ncells + 1, np.int64)
+        self._cstart = np.empty(ncells + 2, np.int64)
+        self._seg = np.zeros(self.threads + 1, np.int64)
+        self._per = np.array(periodic, np.int64)
+
+        par = np.zeros(sc.N_PAR)
+        walpha = 7.0 / (4 * math.pi * h * h) if d == 2 else 21.0 / (16 * math.pi * h ** 3)
+        par[sc.P_H], par[sc.P_INV_H], par[sc.P_FOUR_H2] = h, 1.0 / h, 4 * h * h
+        par[sc.P_CGRAD] = -5.0 * walpha / (h * h)
+        par[sc.P_WALPHA] = walpha
+        par[sc.P_ETA2] = 0.01 * h * h
+        par[sc.P_MASS], par[sc.P_RHO0], par[sc.P_B] = self.mass, rho0, self.b_tait
+        par[sc.P_ALPHA_H_CS] = visc["alpha"] * h * self.cs
+        par[sc.P_FOUR_NU] = 4.0 * visc["nu"]
+        par[sc.P_KH_CS] = 2.0 * ddt["delta"] * h * self.cs
+        par[sc.P_HYD] = rho0 / self.cs ** 2
+        par[sc.P_BFAC] = visc["boundary_factor"]
+        par[sc.P_SMAG] = (visc["smagorinsky"] * dp) ** 2
+        par[sc.P_BLIN] = (2.0 / 3.0) * visc["blin"] * dp * dp
+        par[sc.P_GX], par[sc.P_GY], par[sc.P_GZ] = self.gravity
+        self._par = par
+        self._nu = visc["nu"] if self.features.visc != sc.VISC_ARTIFICIAL else 0.0
+
+        lim = s["limits"]
+        self._rho_lo, self._rho_hi = lim["rho_min"] * rho0, lim["rho_max"] * rho0
+        self._max_lost = lim["max_lost_fraction"]
+        self._dt_min_ratio = lim["dt_min_ratio"]
+        self._v_max = lim["mach_max"] * self.cs
+
+        # ---- state
+        self.time = 0.0
+        self.steps = 0
+        self.lost_fluid = 0
+        self.lost_boundary = 0
+        self._dt_first = None
+        self._forces_valid = False
+        self._last = {"rho_min": float(rho[kind == 0].min()), "rho_max": float(rho[kind == 0].max()),
+                      "v_max": float(np.sqrt((vel ** 2).sum(axis=1)).max())}
+        self._setup_probes(s)
+
+        t0 = _time.perf_counter()
+        self.k = sc.kernels_for(self.features)
+        self._warm_up()
+        self.compile_seconds = _time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ kernels
+    def _warm_up(self):
+        """Compile (or load from the Numba cache) every kernel this scene uses, on zero
+        particles, so the cost is reported apart from the run time."""
+        n = self.n
+        self.n = 0
+        try:
+            self._bin(with_s0=True)
+            self._interact()
+            k = self.k
+            k.predictor(self.S, self.S0, self.A, self.kind, 0, 0.0, self.rho0)
+            k.corrector(self.S, self.S0, self.A, self.kind, 0, 0.0, self.rho0)
+            sc.dt_inputs(self.A, self.kind, 0)
+            if self.features.visc == sc.VISC_LAMINAR_SPS:
+                k.sps_update(self.tau, self.gv, self.S, self.kind, 0, 0.0, 0.0)
+            out = np.empty((1, 5))
+            sc.interpolate(np.zeros((1, 3)), self.S, self.kind, self._cstart, self._ng,
+                           self._lg, self.dmin, self.dmax, self._icell, self._per, self._par, out)
+        finally:
+            self.n = n
+
+    def _bin(self, with_s0: bool):
+        kept, fl_rm, bd_rm, bad = self.k.bin_sort(
+            self.n, self.S, self.S0, with_s0, self.kind, self.ids, self.tau,
+            self.features.visc == sc.VISC_LAMINAR_SPS, self._cell, self._perm, self._counts,
+            self._cstart, self._cellid, self._scratch, self._iscratch, self.dmin, self.dmax,
+            self._icell, self._ng, self._lg, self._par, self._seg)
+        if bad:
+            raise FluidDivergence("nonfinite", f"{bad} particles have non-finite positions",
+                                  self.time, self.steps)
+        self.n = kept
+        self.lost_fluid += fl_rm
+        self.lost_boundary += bd_rm
+        if self.lost_fluid > self._max_lost * self.n_initial_fluid:
+            raise FluidDivergence(
+                "lost", f"{self.lost_fluid} of {self.n_initial_fluid} fluid particles left the "
+                f"domain (limit {self._max_lost:.1%})", self.time, self.steps)
+
+    def _interact(self):
+        self.k.interact(self.S, self.kind, self._cellid, self._cstart, self._ng, self._lg,
+                        self._par, self._seg, self.A, self.tau, self.gv)
+        if self.features.visc == sc.VISC_LAMINAR_SPS:
+            self.k.sps_update(self.tau, self.gv, self.S, self.kind, self.n,
+                              self._par[sc.P_SMAG], self._par[sc.P_BLIN])
+
+    def _ensure_forces(self):
+        if not self._forces_valid:
+            self._bin(with_s0=False)
+            self._interact()
+            self._forces_valid = True
+
+    # ------------------------------------------------------------------ public API
+    def stable_dt(self) -> float:
+        """CFL * min(sqrt(h/|a|max), h/(cs + h max|v_ab.r_ab|/(r^2+eta^2))), and 0.125 h^2/nu
+        with laminar viscosity. Computes the forces at the current state (reused by step())."""
+        self._ensure_forces()
+        a2, vd = sc.dt_inputs(self.A, self.kind, self.n)
+        h = self.h
+        if not (math.isfinite(a2) and math.isfinite(vd)):
+            raise FluidDivergence("nonfinite", "non-finite accelerations", self.time, self.steps)
+        dt_f = math.sqrt(h / math.sqrt(a2)) if a2 > 0 else math.inf
+        dt_cv = h / (self.cs + h * vd)
+        dt = self.cfl * min(dt_f, dt_cv)
+        if self._nu > 0:
+            dt = min(dt, 0.125 * h * h / self._nu)
+        if self._dt_first is None:
+            self._dt_first = dt
+        elif dt < self._dt_min_ratio * self._dt_first:
+            raise FluidDivergence("dt", f"stable time step {dt:.3g} s collapsed below "
+                                  f"{self._dt_min_ratio:g} x the first one "
+                                  f"({self._dt_first:.3g} s)", self.time, self.steps)
+        return dt
+
+    def step(self, dt: float) -> None:
+        """Advance one symplectic step of size dt (two force evaluations). Raises
+        FluidDivergence (after which the solver must not be sampled or stepped again)."""
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be positive and finite, got {dt!r}")
+        self._ensure_forces()
+        k = self.k
+        k.predictor(self.S, self.S0, self.A, self.kind, self.n, dt, self.rho0)
+        self._bin(with_s0=True)
+        self._interact()
+        rmin, rmax, v2max, bad = k.corrector(self.S, self.S0, self.A, self.kind, self.n, dt,
+                                             self.rho0)
+        self._forces_valid = False
+        self.time += dt
+        self.steps += 1
+        vmax = math.sqrt(v2max)
+        self._last = {"rho_min": rmin, "rho_max": rmax, "v_max": vmax}
+        if bad:
+            raise FluidDivergence("nonfinite", f"{bad} particles have non-finite values",
+                                  self.time, self.steps)
+        if rmin < self._rho_lo or rmax > self._rho_hi:
+            raise FluidDivergence(
+                "density", f"fluid density {rmin:.1f}..{rmax:.1f} kg/m^3 outside "
+                f"[{self._rho_lo:.0f}, {self._rho_hi:.0f}]", self.time, self.steps)
+        if vmax > self._v_max:
+            raise FluidDivergence("speed", f"fluid speed {vmax:.3g} m/s exceeds "
+                                  f"{self._v_max:.3g} m/s (mach_max x cs)", self.time, self.steps)
+
+    def run_until(self, t_end: float, max_steps: int | None = None) -> int:
+        """Step with the stable dt until `time` reaches t_end (the last step is shortened).
+        Returns the number of steps taken. Convenience for tests and scripts."""
+        n = 0
+        while self.time < t_end * (1 - 1e-12) and (max_steps is None or n < max_steps):
+            self.step(min(self.stable_dt(), t_end - self.time))
+            n += 1
+        return n
+
+    def particle_counts(self) -> dict:
+        nf = int((self.kind[:self.n] == sc.FLUID).sum())
+        return {"fluid": nf, "boundary": self.n - nf, "lost": self.lost_fluid,
+                "lost_boundary": self.lost_boundary, "initial_fluid": self.n_initial_fluid}
+
+    def diagnostics(self) -> dict:
+        """Particles lost, fluid density range, max fluid speed, time, steps, speed of sound."""
+        return {"time": self.time, "steps": self.steps, "lost": self.lost_fluid,
+                "rho_min": self._last["rho_min"], "rho_max": self._last["rho_max"],
+                "v_max": self._last["v_max"], "cs": self.cs, "h": self.h,
+                "particles": self.n}
+
+    # fluid fields, public coordinates ((x, z) in 2-D), in the solver's current order
+    def _pub(self, cols):
+        sel = self.kind[:self.n] == sc.FLUID
+        a = self.S[:self.n][sel][:, cols]
+        return a[:, [0, 2]] if self.dim == 2 and a.ndim == 2 and a.shape[1] == 3 else a
+
+    def fluid_positions(self) -> np.ndarray:
+        return self._pub([0, 1, 2])
+
+    def fluid_velocities(self) -> np.ndarray:
+        return self._pub([3, 4, 5])
+
+    def fluid_density(self) -> np.ndarray:
+        return self._pub(6)
+
+    def fluid_pressure(self) -> np.ndarray:
+        """Tait pressure (from the density at the last binning)."""
+        sel = self.kind[:self.n] == sc.FLUID
+        rho = self.S[:self.n, 6][sel]
+        return self.b_tait * ((rho / self.rho0) ** 7 - 1.0)
+
+    def total_momentum(self) -> np.ndarray:
+        v = self.fluid_velocities()
+        return self.mass * v.sum(axis=0)
+
+    def memory_bytes(self) -> int:
+        arrs = [self.S, self.S0, self.A, self.kind, self.ids, self.tau, self.gv, self._cell,
+                self._perm, self._cellid, self._scratch, self._iscratch, self._counts,
+                self._cstart]
+        return int(sum(a.nbytes for a in arrs))
+
+    # ------------------------------------------------------------------ probes
+    def _setup_probes(self, s):
+        self.probe_interval = 1.0 / s["probe_rate"]
+        self._next_probe = 0.0
+        self._probes = []
+        d = self.dim
+        for name, p in s["probes"].items():
+            if p["kind"] == "elevation":
+                xy = p["point"]
+                z = np.arange(self.dmin[2], self.dmax[2], 0.5 * self.dp)
+                pts = np.zeros((len(z), 3))
+                if d == 2:
+                    pts[:, 0] = xy[0]
+                else:
+                    pts[:, 0], pts[:, 1] = xy
+                pts[:, 2] = z
+            else:
+                pts = to3(p["point"], d)[None, :]
+            self._probes.append((name, p["kind"], np.ascontiguousarray(pts)))
+
+    def probe_layout(self) -> dict:
+        """Name -> shape of one sample: () for pressure and elevation, (dim,) for velocity."""
+        return {name: ((self.dim,) if kind == "velocity" else ())
+                for name, kind, _ in self._probes}
+
+    def probes_due(self) -> bool:
+        """True once per probe interval (starting at t = 0); advances the schedule."""
+        if self.time + 1e-12 >= self._next_probe:
+            while self._next_probe <= self.time + 1e-12:
+                self._next_probe += self.probe_interval
+            return True
+        return False
+
+    def sample_probes(self) -> dict:
+        """Probe values now: pressure [Pa] (Shepard kernel average over fluid), velocity [m/s],
+        elevation [m] (highest point of the gauge line where the kernel fluid fraction is
+        >= 0.5, linearly interpolated; NaN if dry). NaN pressure/velocity: no fluid there."""
+        self._ensure_forces()  # makes the cell list current for the present positions
+        out = {}
+        for name, kind, pts in self._probes:
+            res = np.empty((len(pts), 5))
+            sc.interpolate(pts, self.S, self.kind, self._cstart, self._ng, self._lg, self.dmin,
+                           self.dmax, self._icell, self._per, self._par, res)
+            if kind == "pressure":
+                out[name] = np.array(res[0, 1])
+            elif kind == "velocity":
+                v = res[0, 2:5]
+                out[name] = v[[0, 2]].copy() if self.dim == 2 else v.copy()
+            else:
+                frac = res[:, 0]
+                wet = np.nonzero(frac >= 0.5)[0]
+                if len(wet) == 0:
+                    out[name] = np.array(np.nan)
+                else:
+                    j = wet[-1]
+                    z = pts[:, 2]
+                    if j + 1 < len(z):
+                        f0, f1 = frac[j], frac[j + 1]
+                        zz = z[j] + (f0 - 0.5) / (f0 - f1) * (z[j + 1] - z[j]) if f0 != f1 else z[j]
+                    else:
+                        zz = z[j]
+                    out[name] = np.array(zz)
+        return out
