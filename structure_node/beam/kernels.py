@@ -1,0 +1,1211 @@
+"""Numba kernels of the co-rotational beam: rotation algebra, the element (elastic, Rayleigh
+damping, inertia and line-load forces with their consistent tangent), assembly into the
+block-tridiagonal system of a chain of nodes, its LU factorisation, and the implicit
+(generalized-alpha) and static Newton drivers.
+
+Everything that runs per element or per Newton iteration lives in this one file on purpose:
+Numba's on-disk cache only notices edits to the file a function is defined in, so keeping the
+whole call graph here means an edit recompiles everything that depends on it.
+
+Conventions (see docs/beam.md):
+- quaternions (w, x, y, z); a node's quaternion is its rotation from the undeformed state;
+- rotational DOFs are spatial (global-frame) spins: a correction dw rotates a node by
+  exp(dw) from the left; angular velocities and moments are global vectors;
+- an element's undeformed frame E0 has columns (axis e1, width axis e2, thickness axis e3);
+  local rotation component 1 is twist, 2 bending about e2 (EI2), 3 bending about e3 (EI3).
+The co-rotational element follows Battini & Pacoste (2002, CMAME 191:1755); its tangent here
+also keeps the variation of the frame-twist coefficients (eta terms), so it is exact for the
+elastic part and checked against finite differences in tests/structure.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Columns of the per-node state array (one row per node, all bodies concatenated).
+S_X = 0     # position (3)
+S_Q = 3     # orientation quaternion w, x, y, z (4)
+S_V = 7     # velocity (3), angular velocity (3), global frame
+S_VD = 13   # acceleration that satisfies the equations of motion at this time (6)
+S_A = 19    # generalized-alpha pseudo-acceleration (Arnold & Bruls 2007) (6)
+STATE_COLUMNS = 25
+
+# Columns of the per-element property array.
+P_L0 = 0      # undeformed length, m
+P_EA = 1      # axial stiffness, N
+P_GJ = 2      # torsional stiffness, N m^2
+P_EI2 = 3     # bending stiffness about the width axis e2 (soft axis of a strip), N m^2
+P_EI3 = 4     # bending stiffness about the thickness axis e3, N m^2
+P_RHOA = 5    # mass per length, kg/m
+P_RHOIP = 6   # polar mass moment per length (rho * (I2 + I3)), kg m
+P_LUMPED = 7  # 1.0 for the lumped (HRZ) mass matrix, 0.0 for consistent
+P_ALPHA = 8   # Rayleigh mass coefficient, 1/s
+P_BETA = 9    # Rayleigh stiffness coefficient, s
+PROP_COLUMNS = 10
+
+# Columns of the per-body integer and real parameter arrays.
+B_NODE0 = 0
+B_NODES = 1
+B_ELEM0 = 2
+B_ELEMS = 3
+B_MAXIT = 4
+B_FULL_NEWTON = 5
+BODY_INT_COLUMNS = 6
+
+R_ALPHA_M = 0
+R_ALPHA_F = 1
+R_BETA = 2
+R_GAMMA = 3
+R_TOL = 4
+R_LENGTH = 5
+BODY_REAL_COLUMNS = 6
+
+# Columns of the per-body statistics written by the drivers.
+ST_FAILED = 0       # 1: Newton did not converge, 2: singular matrix, 3: non-finite values
+ST_TIME = 1         # time of the failed substep (start of the substep)
+ST_RESIDUAL = 2     # max |residual| (N or N m) of the last iteration
+ST_CORRECTION = 3   # last relative correction
+ST_ITERATIONS = 4   # Newton iterations (residual evaluations) in all substeps of the call
+ST_MAX_ITER = 5     # most iterations one substep needed
+ST_FACTORS = 6      # matrix factorisations
+ST_SUBSTEPS = 7
+STAT_COLUMNS = 8
+
+# Column layout of the per-node work array used by the drivers.
+W_X = 0      # position at the start of the substep (3)
+W_Q = 3      # quaternion at the start of the substep (4)
+W_V = 7      # velocity at the start (6)
+W_VD = 13    # acceleration at the start (6)
+W_A = 19     # pseudo-acceleration at the start (6)
+W_DQ = 25    # increment over the substep: translation (3), rotation vector (3)
+W_R = 31     # residual / right-hand side / correction (6)
+W_VEL0 = 37  # zeros: velocity and acceleration of a static solve (6)
+WORK_COLUMNS = 43
+
+# Contraction |dx_k| / |dx_(k-1)| above which a reused (modified-Newton) matrix is refreshed.
+REFRESH_CONTRACTION = 0.25
+
+# ---------------------------------------------------------------------------------------------
+# Rotation algebra
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def quat_exp(t0, t1, t2):
+    """Unit quaternion of the rotation vector (t0, t1, t2): exact for any angle."""
+    a2 = t0 * t0 + t1 * t1 + t2 * t2
+    a = math.sqrt(a2)
+    h = 0.5 * a
+    if a < 1e-4:
+        s = 0.5 * (1.0 - h * h / 6.0 + h * h * h * h / 120.0)  # sin(h)/a, series avoids 0/0
+    else:
+        s = math.sin(h) / a
+    return math.cos(h), s * t0, s * t1, s * t2
+
+
+@njit(cache=True)
+def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+@njit(cache=True)
+def quat_log(w, x, y, z):
+    """Rotation vector of a unit quaternion, angle in [0, pi]."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-6:
+        k = 2.0 / w * (1.0 - s * s / (3.0 * w * w))  # 2 atan2(s, w) / s to O(s^4)
+    else:
+        k = 2.0 * math.atan2(s, w) / s
+    return k * x, k * y, k * z
+
+
+@njit(cache=True)
+def quat_to_matrix(w, x, y, z, R):
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - w * z)
+    R[0, 2] = 2.0 * (x * z + w * y)
+    R[1, 0] = 2.0 * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - w * x)
+    R[2, 0] = 2.0 * (x * z - w * y)
+    R[2, 1] = 2.0 * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True)
+def matrix_to_quat(R):
+    """Shepperd's method: picks the largest of w, x, y, z so no branch loses precision."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr >= R[0, 0] and tr >= R[1, 1] and tr >= R[2, 2]:
+        w = 0.5 * math.sqrt(1.0 + tr)
+        f = 0.25 / w
+        x = (R[2, 1] - R[1, 2]) * f
+        y = (R[0, 2] - R[2, 0]) * f
+        z = (R[1, 0] - R[0, 1]) * f
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        x = 0.5 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        f = 0.25 / x
+        w = (R[2, 1] - R[1, 2]) * f
+        y = (R[0, 1] + R[1, 0]) * f
+        z = (R[0, 2] + R[2, 0]) * f
+    elif R[1, 1] >= R[2, 2]:
+        y = 0.5 * math.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
+        f = 0.25 / y
+        w = (R[0, 2] - R[2, 0]) * f
+        x = (R[0, 1] + R[1, 0]) * f
+        z = (R[1, 2] + R[2, 1]) * f
+    else:
+        z = 0.5 * math.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
+        f = 0.25 / z
+        w = (R[1, 0] - R[0, 1]) * f
+        x = (R[0, 2] + R[2, 0]) * f
+        y = (R[1, 2] + R[2, 1]) * f
+    return w, x, y, z
+
+
+@njit(cache=True)
+def matrix_log(R):
+    w, x, y, z = matrix_to_quat(R)
+    return quat_log(w, x, y, z)
+
+
+@njit(cache=True)
+def tinv_coefficients(t2):
+    """c(t) = (1 - (t/2) cot(t/2)) / t^2 and c'(t)/t, t = |theta|, for
+    T_s^-1(theta) = I - S(theta)/2 + c S(theta)^2 (inverse of the spatial tangent of exp)."""
+    if t2 < 2.5e-3:  # t < 0.05: closed forms cancel; series error < 1e-12
+        c = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2 * t2 * t2 / 1209600.0
+        dc = 1.0 / 360.0 + t2 / 7560.0 + t2 * t2 / 201600.0
+        return c, dc
+    t = math.sqrt(t2)
+    h = 0.5 * t
+    sh = math.sin(h)
+    cot = math.cos(h) / sh
+    f = h * cot
+    c = (1.0 - f) / t2
+    fp = 0.5 * (cot - h / (sh * sh))
+    dc = -fp / (t2 * t) - 2.0 * (1.0 - f) / (t2 * t2)
+    return c, dc
+
+
+@njit(cache=True)
+def tinv_matrix(t0, t1, t2, c, out):
+    """T_s^-1(theta): maps a spatial spin increment to the increment of the rotation vector."""
+    tt = t0 * t0 + t1 * t1 + t2 * t2
+    th = (t0, t1, t2)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = c * th[i] * th[j]
+        out[i, i] += 1.0 - c * tt
+    out[0, 1] += 0.5 * t2
+    out[0, 2] -= 0.5 * t1
+    out[1, 0] -= 0.5 * t2
+    out[1, 2] += 0.5 * t0
+    out[2, 0] += 0.5 * t1
+    out[2, 1] -= 0.5 * t0
+
+
+@njit(cache=True)
+def kh_matrix(t0, t1, t2, m0, m1, m2, c, dc, tinv, tmp, out):
+    """d(T_s^-T(theta) m)/d theta @ T_s^-1(theta) at fixed m: the stiffness that comes from
+    the rotation-vector moments m being transformed to spin moments."""
+    th = (t0, t1, t2)
+    m = (m0, m1, m2)
+    tm = t0 * m0 + t1 * m1 + t2 * m2
+    tt = t0 * t0 + t1 * t1 + t2 * t2
+    w = (th[0] * tm - tt * m[0], th[1] * tm - tt * m[1], th[2] * tm - tt * m[2])
+    for i in range(3):
+        for j in range(3):
+            tmp[i, j] = c * (th[i] * m[j] - 2.0 * m[i] * th[j]) + dc * w[i] * th[j]
+        tmp[i, i] += c * tm
+    # -S(m)/2
+    tmp[0, 1] += 0.5 * m2
+    tmp[0, 2] -= 0.5 * m1
+    tmp[1, 0] -= 0.5 * m2
+    tmp[1, 2] += 0.5 * m0
+    tmp[2, 0] += 0.5 * m1
+    tmp[2, 1] -= 0.5 * m0
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += tmp[i, k] * tinv[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True)
+def tinv_apply(t0, t1, t2, c, sign, v0, v1, v2):
+    """T_s^-1(theta) v (sign = -1) or T_s^-T(theta) v (sign = +1)."""
+    # theta x v
+    x0 = t1 * v2 - t2 * v1
+    x1 = t2 * v0 - t0 * v2
+    x2 = t0 * v1 - t1 * v0
+    # theta x (theta x v)
+    y0 = t1 * x2 - t2 * x1
+    y1 = t2 * x0 - t0 * x2
+    y2 = t0 * x1 - t1 * x0
+    h = 0.5 * sign
+    return v0 + h * x0 + c * y0, v1 + h * x1 + c * y1, v2 + h * x2 + c * y2
+
+
+# ---------------------------------------------------------------------------------------------
+# The element
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def element_frame(xa, xb, Ra, Rb, E0, m33):
+    """Co-rotated frame and local deformations of one element.
+
+    Writes Rr (columns r1, r2, r3) to m33[2] and the local nodal rotation matrices
+    Rr^T Ra E0, Rr^T Rb E0 to m33[3], m33[4]; returns the current length and the local
+    rotation vectors of both ends.
+    """
+    Ta = m33[0]
+    Tb = m33[1]
+    Rr = m33[2]
+    Rba = m33[3]
+    Rbb = m33[4]
+    d0 = xb[0] - xa[0]
+    d1 = xb[1] - xa[1]
+    d2 = xb[2] - xa[2]
+    ln = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    r10 = d0 / ln
+    r11 = d1 / ln
+    r12 = d2 / ln
+    for i in range(3):
+        for j in range(3):
+            Ta[i, j] = Ra[i, 0] * E0[0, j] + Ra[i, 1] * E0[1, j] + Ra[i, 2] * E0[2, j]
+            Tb[i, j] = Rb[i, 0] * E0[0, j] + Rb[i, 1] * E0[1, j] + Rb[i, 2] * E0[2, j]
+    # The frame's second axis follows the mean of the nodes' width axes (Crisfield), so the
+    # element frame is invariant to which node is called a.
+    q0 = 0.5 * (Ta[0, 1] + Tb[0, 1])
+    q1 = 0.5 * (Ta[1, 1] + Tb[1, 1])
+    q2 = 0.5 * (Ta[2, 1] + Tb[2, 1])
+    c0 = r11 * q2 - r12 * q1
+    c1 = r12 * q0 - r10 * q2
+    c2 = r10 * q1 - r11 * q0
+    cn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    r30 = c0 / cn
+    r31 = c1 / cn
+    r32 = c2 / cn
+    Rr[0, 0] = r10
+    Rr[1, 0] = r11
+    Rr[2, 0] = r12
+    Rr[0, 1] = r31 * r12 - r32 * r11
+    Rr[1, 1] = r32 * r10 - r30 * r12
+    Rr[2, 1] = r30 * r11 - r31 * r10
+    Rr[0, 2] = r30
+    Rr[1, 2] = r31
+    Rr[2, 2] = r32
+    for i in range(3):
+        for j in range(3):
+            Rba[i, j] = Rr[0, i] * Ta[0, j] + Rr[1, i] * Ta[1, j] + Rr[2, i] * Ta[2, j]
+            Rbb[i, j] = Rr[0, i] * Tb[0, j] + Rr[1, i] * Tb[1, j] + Rr[2, i] * Tb[2, j]
+    ta0, ta1, ta2 = matrix_log(Rba)
+    tb0, tb1, tb2 = matrix_log(Rbb)
+    return ln, ta0, ta1, ta2, tb0, tb1, tb2
+
+
+@njit(cache=True)
+def local_mass_times(prop, a, out):
+    """out = M_local a for the element's 12 local DOFs (u_a, theta_a, u_b, theta_b)."""
+    l = prop[P_L0]
+    rhoA = prop[P_RHOA]
+    rhoIp = prop[P_RHOIP]
+    if prop[P_LUMPED] > 0.5:
+        mt = 0.5 * rhoA * l
+        mr = rhoA * l * l * l / 78.0  # HRZ lumping of the consistent bending terms
+        mx = 0.5 * rhoIp * l
+        for k in (0, 1, 2, 6, 7, 8):
+            out[k] = mt * a[k]
+        out[3] = mx * a[3]
+        out[9] = mx * a[9]
+        for k in (4, 5, 10, 11):
+            out[k] = mr * a[k]
+        return
+    m6 = rhoA * l / 6.0
+    out[0] = m6 * (2.0 * a[0] + a[6])
+    out[6] = m6 * (a[0] + 2.0 * a[6])
+    t6 = rhoIp * l / 6.0
+    out[3] = t6 * (2.0 * a[3] + a[9])
+    out[9] = t6 * (a[3] + 2.0 * a[9])
+    c = rhoA * l / 420.0
+    l2 = l * l
+    # bending in the local x-y plane: v = u_y (1, 7), rotation about z (5, 11)
+    out[1] = c * (156.0 * a[1] + 22.0 * l * a[5] + 54.0 * a[7] - 13.0 * l * a[11])
+    out[5] = c * (22.0 * l * a[1] + 4.0 * l2 * a[5] + 13.0 * l * a[7] - 3.0 * l2 * a[11])
+    out[7] = c * (54.0 * a[1] + 13.0 * l * a[5] + 156.0 * a[7] - 22.0 * l * a[11])
+    out[11] = c * (-13.0 * l * a[1] - 3.0 * l2 * a[5] - 22.0 * l * a[7] + 4.0 * l2 * a[11])
+    # bending in the local x-z plane: w = u_z (2, 8), rotation about y (4, 10) = -w'
+    out[2] = c * (156.0 * a[2] - 22.0 * l * a[4] + 54.0 * a[8] + 13.0 * l * a[10])
+    out[4] = c * (-22.0 * l * a[2] + 4.0 * l2 * a[4] - 13.0 * l * a[8] - 3.0 * l2 * a[10])
+    out[8] = c * (54.0 * a[2] - 13.0 * l * a[4] + 156.0 * a[8] + 22.0 * l * a[10])
+    out[10] = c * (13.0 * l * a[2] - 3.0 * l2 * a[4] + 22.0 * l * a[8] + 4.0 * l2 * a[10])
+
+
+@njit(cache=True)
+def local_mass_add(prop, scale, K):
+    """K += scale * M_local."""
+    if scale == 0.0:
+        return
+    l = prop[P_L0]
+    rhoA = prop[P_RHOA]
+    rhoIp = prop[P_RHOIP]
+    if prop[P_LUMPED] > 0.5:
+        mt = scale * 0.5 * rhoA * l
+        mr = scale * rhoA * l * l * l / 78.0
+        mx = scale * 0.5 * rhoIp * l
+        for k in (0, 1, 2, 6, 7, 8):
+            K[k, k] += mt
+        K[3, 3] += mx
+        K[9, 9] += mx
+        for k in (4, 5, 10, 11):
+            K[k, k] += mr
+        return
+    m6 = scale * rhoA * l / 6.0
+    K[0, 0] += 2.0 * m6
+    K[0, 6] += m6
+    K[6, 0] += m6
+    K[6, 6] += 2.0 * m6
+    t6 = scale * rhoIp * l / 6.0
+    K[3, 3] += 2.0 * t6
+    K[3, 9] += t6
+    K[9, 3] += t6
+    K[9, 9] += 2.0 * t6
+    c = scale * rhoA * l / 420.0
+    l2 = l * l
+    vy = (1, 5, 7, 11)
+    my = ((156.0, 22.0 * l, 54.0, -13.0 * l),
+          (22.0 * l, 4.0 * l2, 13.0 * l, -3.0 * l2),
+          (54.0, 13.0 * l, 156.0, -22.0 * l),
+          (-13.0 * l, -3.0 * l2, -22.0 * l, 4.0 * l2))
+    vz = (2, 4, 8, 10)
+    mz = ((156.0, -22.0 * l, 54.0, 13.0 * l),
+          (-22.0 * l, 4.0 * l2, -13.0 * l, -3.0 * l2),
+          (54.0, -13.0 * l, 156.0, 22.0 * l),
+          (13.0 * l, -3.0 * l2, 22.0 * l, 4.0 * l2))
+    for i in range(4):
+        for j in range(4):
+            K[vy[i], vy[j]] += c * my[i][j]
+            K[vz[i], vz[j]] += c * mz[i][j]
+
+
+@njit(cache=True)
+def element_eval(xa, xb, Ra, Rb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
+                 f_out, K_out, m33, GT, Bm, Ka, KB, Kloc, v12):
+    """Generalized force of one element on its two nodes, global frame, 12 entries
+    (force a, moment a, force b, moment b):
+
+        f = f_elastic(d; d + beta_R d_dot) + M (acc + alpha_R vel) - f_line_load
+
+    and, if want_K, the iteration matrix cK * K_tangent + cC * beta_R * K_material
+    + (cM + cC alpha_R) * M in K_out (12 x 12, global). vel and acc are the nodal
+    (velocity, angular velocity) and (acceleration, angular acceleration), 12 entries.
+    The configuration dependence of the inertia and damping terms is left out of the matrix
+    (it only slows convergence, it does not change the converged answer).
+    """
+    l0 = prop[P_L0]
+    EA = prop[P_EA]
+    GJ = prop[P_GJ]
+    EI2 = prop[P_EI2]
+    EI3 = prop[P_EI3]
+    alphaR = prop[P_ALPHA]
+    betaR = prop[P_BETA]
+    ln, ta0, ta1, ta2, tb0, tb1, tb2 = element_frame(xa, xb, Ra, Rb, E0, m33)
+    Rr = m33[2]
+    Rba = m33[3]
+    Rbb = m33[4]
+    # Local components of the mean width axis and of each node's width axis.
+    pa0 = Rba[0, 1]
+    pa1 = Rba[1, 1]
+    pb0 = Rbb[0, 1]
+    pb1 = Rbb[1, 1]
+    qb1 = 0.5 * (pa0 + pb0)
+    qb2 = 0.5 * (pa1 + pb1)
+    eta = qb1 / qb2
+    ea1 = pa0 / qb2
+    ea2 = pa1 / qb2
+    eb1 = pb0 / qb2
+    eb2 = pb1 / qb2
+    il = 1.0 / ln
+    # G^T: spin of the co-rotated frame (local components) per unit local nodal increment.
+    for i in range(3):
+        for j in range(12):
+            GT[i, j] = 0.0
+    GT[0, 2] = eta * il
+    GT[0, 3] = 0.5 * ea2
+    GT[0, 4] = -0.5 * ea1
+    GT[0, 8] = -eta * il
+    GT[0, 9] = 0.5 * eb2
+    GT[0, 10] = -0.5 * eb1
+    GT[1, 2] = il
+    GT[1, 8] = -il
+    GT[2, 1] = -il
+    GT[2, 7] = il
+
+    vl = v12[0]
+    al = v12[1]
+    floc = v12[2]
+    fm = v12[3]
+    # Local components of the nodal velocities and accelerations.
+    for blk in range(4):
+        o = 3 * blk
+        for i in range(3):
+            vl[o + i] = Rr[0, i] * vel[o] + Rr[1, i] * vel[o + 1] + Rr[2, i] * vel[o + 2]
+            al[o + i] = Rr[0, i] * acc[o] + Rr[1, i] * acc[o + 1] + Rr[2, i] * acc[o + 2]
+    ca, dca = tinv_coefficients(ta0 * ta0 + ta1 * ta1 + ta2 * ta2)
+    cb, dcb = tinv_coefficients(tb0 * tb0 + tb1 * tb1 + tb2 * tb2)
+    ubar = ln - l0
+    ta_e0, ta_e1, ta_e2 = ta0, ta1, ta2
+    tb_e0, tb_e1, tb_e2 = tb0, tb1, tb2
+    if betaR != 0.0:
+        # Stiffness-proportional damping acts on the rates of the local deformations only,
+        # so rigid-body motion is not damped.
+        w0 = GT[0, 2] * vl[2] + GT[0, 3] * vl[3] + GT[0, 4] * vl[4] + GT[0, 8] * vl[8] \
+            + GT[0, 9] * vl[9] + GT[0, 10] * vl[10]
+        w1 = il * (vl[2] - vl[8])
+        w2 = il * (vl[7] - vl[1])
+        da0, da1, da2 = tinv_apply(ta0, ta1, ta2, ca, -1.0, vl[3] - w0, vl[4] - w1, vl[5] - w2)
+        db0, db1, db2 = tinv_apply(tb0, tb1, tb2, cb, -1.0, vl[9] - w0, vl[10] - w1, vl[11] - w2)
+        ubar += betaR * (vl[6] - vl[0])
+        ta_e0 += betaR * da0
+        ta_e1 += betaR * da1
+        ta_e2 += betaR * da2
+        tb_e0 += betaR * db0
+        tb_e1 += betaR * db1
+        tb_e2 += betaR * db2
+    N = EA / l0 * ubar
+    gj = GJ / l0
+    k2 = EI2 / l0
+    k3 = EI3 / l0
+    ma0 = gj * (ta_e0 - tb_e0)
+    ma1 = k2 * (4.0 * ta_e1 + 2.0 * tb_e1)
+    ma2 = k3 * (4.0 * ta_e2 + 2.0 * tb_e2)
+    mb0 = -ma0
+    mb1 = k2 * (2.0 * ta_e1 + 4.0 * tb_e1)
+    mb2 = k3 * (2.0 * ta_e2 + 4.0 * tb_e2)
+    # Moments conjugate to the local spins: T_s^-T m.
+    mA0, mA1, mA2 = tinv_apply(ta0, ta1, ta2, ca, 1.0, ma0, ma1, ma2)
+    mB0, mB1, mB2 = tinv_apply(tb0, tb1, tb2, cb, 1.0, mb0, mb1, mb2)
+    ms0 = mA0 + mB0
+    ms1 = mA1 + mB1
+    ms2 = mA2 + mB2
+    # f_local = r N + P^T m_bar, with P^T m_bar = [0; mA; 0; mB] - G (mA + mB)
+    for j in range(12):
+        floc[j] = -(GT[0, j] * ms0 + GT[1, j] * ms1 + GT[2, j] * ms2)
+    floc[0] -= N
+    floc[6] += N
+    floc[3] += mA0
+    floc[4] += mA1
+    floc[5] += mA2
+    floc[9] += mB0
+    floc[10] += mB1
+    floc[11] += mB2
+    # Inertia and mass-proportional damping in the element frame.
+    if alphaR != 0.0:
+        for j in range(12):
+            al[j] += alphaR * vl[j]
+    local_mass_times(prop, al, fm)
+    for blk in range(4):
+        o = 3 * blk
+        for i in range(3):
+            f_out[o + i] = (Rr[i, 0] * (floc[o] + fm[o]) + Rr[i, 1] * (floc[o + 1] + fm[o + 1])
+                            + Rr[i, 2] * (floc[o + 2] + fm[o + 2]))
+    # Line load (gravity per length and distributed loads), consistent with cubic bending:
+    # half the load to each node plus end moments +-(l0^2/12) r1 x q about the current chord.
+    r10 = Rr[0, 0]
+    r11 = Rr[1, 0]
+    r12 = Rr[2, 0]
+    g0 = qline[0]
+    g1 = qline[1]
+    g2 = qline[2]
+    hl = 0.5 * l0
+    ml = l0 * l0 / 12.0
+    mq0 = ml * (r11 * g2 - r12 * g1)
+    mq1 = ml * (r12 * g0 - r10 * g2)
+    mq2 = ml * (r10 * g1 - r11 * g0)
+    f_out[0] -= hl * g0
+    f_out[1] -= hl * g1
+    f_out[2] -= hl * g2
+    f_out[6] -= hl * g0
+    f_out[7] -= hl * g1
+    f_out[8] -= hl * g2
+    f_out[3] -= mq0
+    f_out[4] -= mq1
+    f_out[5] -= mq2
+    f_out[9] += mq0
+    f_out[10] += mq1
+    f_out[11] += mq2
+    if not want_K:
+        return
+
+    # ---- tangent, local basis ----
+    s_mat = cK + cC * betaR
+    TIa = m33[5]
+    TIb = m33[6]
+    tmp = m33[7]
+    tinv_matrix(ta0, ta1, ta2, ca, TIa)
+    tinv_matrix(tb0, tb1, tb2, cb, TIb)
+    for i in range(7):
+        for j in range(7):
+            Ka[i, j] = 0.0
+    Ka[0, 0] = s_mat * EA / l0
+    kaa = (gj, 4.0 * k2, 4.0 * k3)
+    kab = (-gj, 2.0 * k2, 2.0 * k3)
+    # Ka[theta, theta] = T^-T K_l T^-1 (K_l diagonal per block)
+    for i in range(3):
+        for j in range(3):
+            saa = 0.0
+            sab = 0.0
+            sba = 0.0
+            sbb = 0.0
+            for k in range(3):
+                saa += TIa[k, i] * kaa[k] * TIa[k, j]
+                sab += TIa[k, i] * kab[k] * TIb[k, j]
+                sba += TIb[k, i] * kab[k] * TIa[k, j]
+                sbb += TIb[k, i] * kaa[k] * TIb[k, j]
+            Ka[1 + i, 1 + j] = s_mat * saa
+            Ka[1 + i, 4 + j] = s_mat * sab
+            Ka[4 + i, 1 + j] = s_mat * sba
+            Ka[4 + i, 4 + j] = s_mat * sbb
+    if cK != 0.0:
+        Kh = m33[8]
+        kh_matrix(ta0, ta1, ta2, ma0, ma1, ma2, ca, dca, TIa, tmp, Kh)
+        for i in range(3):
+            for j in range(3):
+                Ka[1 + i, 1 + j] += cK * Kh[i, j]
+        kh_matrix(tb0, tb1, tb2, mb0, mb1, mb2, cb, dcb, TIb, tmp, Kh)
+        for i in range(3):
+            for j in range(3):
+                Ka[4 + i, 4 + j] += cK * Kh[i, j]
+    # B = [r; Sel_a - G^T; Sel_b - G^T]
+    for j in range(12):
+        Bm[0, j] = 0.0
+        for i in range(3):
+            Bm[1 + i, j] = -GT[i, j]
+            Bm[4 + i, j] = -GT[i, j]
+    Bm[0, 0] = -1.0
+    Bm[0, 6] = 1.0
+    for i in range(3):
+        Bm[1 + i, 3 + i] += 1.0
+        Bm[4 + i, 9 + i] += 1.0
+    for i in range(7):
+        for j in range(12):
+            s = 0.0
+            for k in range(7):
+                s += Ka[i, k] * Bm[k, j]
+            KB[i, j] = s
+    for i in range(12):
+        for j in range(12):
+            s = 0.0
+            for k in range(7):
+                s += Bm[k, i] * KB[k, j]
+            Kloc[i, j] = s
+    if cK != 0.0:
+        # -Q G^T: the internal force rotates with the frame (Q = [S(n_1); ...; S(n_4)]).
+        for blk in range(4):
+            o = 3 * blk
+            n0 = floc[o]
+            n1 = floc[o + 1]
+            n2 = floc[o + 2]
+            for j in range(12):
+                Kloc[o, j] -= cK * (-n2 * GT[1, j] + n1 * GT[2, j])
+                Kloc[o + 1, j] -= cK * (n2 * GT[0, j] - n0 * GT[2, j])
+                Kloc[o + 2, j] -= cK * (-n1 * GT[0, j] + n0 * GT[1, j])
+        # Z: variation of G at fixed moments. Needs the gradients of the local width axes:
+        # d p_bar = S(p_bar) (G^T - Sel) d_local.
+        dpa = v12[4:7]
+        dpb = v12[7:10]
+        pa2 = Rba[2, 1]
+        pb2 = Rbb[2, 1]
+        for j in range(12):
+            g0j = GT[0, j]
+            g1j = GT[1, j]
+            g2j = GT[2, j]
+            # S(p) g = p x g
+            dpa[0, j] = pa1 * g2j - pa2 * g1j
+            dpa[1, j] = pa2 * g0j - pa0 * g2j
+            dpa[2, j] = pa0 * g1j - pa1 * g0j
+            dpb[0, j] = pb1 * g2j - pb2 * g1j
+            dpb[1, j] = pb2 * g0j - pb0 * g2j
+            dpb[2, j] = pb0 * g1j - pb1 * g0j
+        # - S(p) Sel
+        dpa[0, 4] -= -pa2
+        dpa[0, 5] -= pa1
+        dpa[1, 3] -= pa2
+        dpa[1, 5] -= -pa0
+        dpa[2, 3] -= -pa1
+        dpa[2, 4] -= pa0
+        dpb[0, 10] -= -pb2
+        dpb[0, 11] -= pb1
+        dpb[1, 9] -= pb2
+        dpb[1, 11] -= -pb0
+        dpb[2, 9] -= -pb1
+        dpb[2, 10] -= pb0
+        il2 = il * il
+        for j in range(12):
+            dq0 = 0.5 * (dpa[0, j] + dpb[0, j])
+            dq1 = 0.5 * (dpa[1, j] + dpb[1, j])
+            deta = (dq0 - eta * dq1) / qb2
+            dea1 = (dpa[0, j] - ea1 * dq1) / qb2
+            dea2 = (dpa[1, j] - ea2 * dq1) / qb2
+            deb1 = (dpb[0, j] - eb1 * dq1) / qb2
+            deb2 = (dpb[1, j] - eb2 * dq1) / qb2
+            # d(1/ln) = -r . d / ln^2 with r = (-e1, 0, e1, 0)
+            dinv = 0.0
+            if j == 0:
+                dinv = il2
+            elif j == 6:
+                dinv = -il2
+            z2 = ms0 * (deta * il + eta * dinv) + ms1 * dinv
+            Kloc[2, j] -= cK * z2
+            Kloc[8, j] += cK * z2
+            Kloc[3, j] -= cK * ms0 * 0.5 * dea2
+            Kloc[4, j] += cK * ms0 * 0.5 * dea1
+            Kloc[9, j] -= cK * ms0 * 0.5 * deb2
+            Kloc[10, j] += cK * ms0 * 0.5 * deb1
+            Kloc[1, j] += cK * ms2 * dinv
+            Kloc[7, j] -= cK * ms2 * dinv
+    local_mass_add(prop, cM + cC * alphaR, Kloc)
+    # ---- rotate to global: K = E Kloc E^T, block by block ----
+    for bi in range(4):
+        for bj in range(4):
+            oi = 3 * bi
+            oj = 3 * bj
+            for i in range(3):
+                for j in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += Kloc[oi + i, oj + k] * Rr[j, k]
+                    tmp[i, j] = s
+            for i in range(3):
+                for j in range(3):
+                    K_out[oi + i, oj + j] = Rr[i, 0] * tmp[0, j] + Rr[i, 1] * tmp[1, j] \
+                        + Rr[i, 2] * tmp[2, j]
+    if cK != 0.0:
+        # Stiffness of the line-load end moments, which follow the chord:
+        # d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T) / ln.
+        for i in range(3):
+            for j in range(3):
+                pij = ((1.0 if i == j else 0.0) - Rr[i, 0] * Rr[j, 0]) * il
+                tmp[i, j] = pij
+        sq = ((0.0, -g2, g1), (g2, 0.0, -g0), (-g1, g0, 0.0))
+        for i in range(3):
+            for j in range(3):
+                a = 0.0
+                for k in range(3):
+                    a += sq[i][k] * tmp[k, j]
+                a *= cK * ml
+                K_out[3 + i, j] -= a
+                K_out[3 + i, 6 + j] += a
+                K_out[9 + i, j] += a
+                K_out[9 + i, 6 + j] -= a
+
+
+@njit(cache=True)
+def element_energy(xa, xb, Ra, Rb, E0, prop, vel, m33, v12):
+    """Strain energy and kinetic energy (rotated linear mass matrix) of one element."""
+    l0 = prop[P_L0]
+    ln, ta0, ta1, ta2, tb0, tb1, tb2 = element_frame(xa, xb, Ra, Rb, E0, m33)
+    Rr = m33[2]
+    ubar = ln - l0
+    strain = 0.5 * prop[P_EA] / l0 * ubar * ubar
+    strain += 0.5 * prop[P_GJ] / l0 * (tb0 - ta0) ** 2
+    strain += 2.0 * prop[P_EI2] / l0 * (ta1 * ta1 + ta1 * tb1 + tb1 * tb1)
+    strain += 2.0 * prop[P_EI3] / l0 * (ta2 * ta2 + ta2 * tb2 + tb2 * tb2)
+    vl = v12[0]
+    fm = v12[1]
+    for blk in range(4):
+        o = 3 * blk
+        for i in range(3):
+            vl[o + i] = Rr[0, i] * vel[o] + Rr[1, i] * vel[o + 1] + Rr[2, i] * vel[o + 2]
+    local_mass_times(prop, vl, fm)
+    kinetic = 0.0
+    for j in range(12):
+        kinetic += 0.5 * vl[j] * fm[j]
+    return strain, kinetic
+
+
+# ---------------------------------------------------------------------------------------------
+# Block-tridiagonal system of a chain (6 x 6 blocks, one per node)
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def lu6(A, piv):
+    """In-place LU with partial pivoting of a 6 x 6 block. False if singular."""
+    for k in range(6):
+        p = k
+        big = abs(A[k, k])
+        for i in range(k + 1, 6):
+            if abs(A[i, k]) > big:
+                big = abs(A[i, k])
+                p = i
+        piv[k] = p
+        if not (big > 1e-300):
+            return False
+        if p != k:
+            for j in range(6):
+                t = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = t
+        inv = 1.0 / A[k, k]
+        for i in range(k + 1, 6):
+            A[i, k] *= inv
+            f = A[i, k]
+            if f != 0.0:
+                for j in range(k + 1, 6):
+                    A[i, j] -= f * A[k, j]
+    return True
+
+
+@njit(cache=True)
+def lu6_solve(A, piv, b):
+    for k in range(6):
+        p = piv[k]
+        if p != k:
+            t = b[k]
+            b[k] = b[p]
+            b[p] = t
+    for i in range(1, 6):
+        s = b[i]
+        for j in range(i):
+            s -= A[i, j] * b[j]
+        b[i] = s
+    for i in range(5, -1, -1):
+        s = b[i]
+        for j in range(i + 1, 6):
+            s -= A[i, j] * b[j]
+        b[i] = s / A[i, i]
+
+
+@njit(cache=True)
+def blocktri_factor(D, U, L, piv, n):
+    """Block LU of the chain matrix: D[i] diagonal block, U[i] block (i, i+1), L[i] block
+    (i+1, i). Overwrites D with the LU of the Schur complements and U with D'^-1 U.
+    No pivoting across blocks: the iteration matrix of a supported (or inertia-carrying)
+    chain is block diagonally dominant enough; within a block we pivot."""
+    col = np.empty(6)
+    for i in range(n):
+        if i > 0:
+            for r in range(6):
+                for c in range(6):
+                    s = 0.0
+                    for k in range(6):
+                        s += L[i - 1, r, k] * U[i - 1, k, c]
+                    D[i, r, c] -= s
+        if not lu6(D[i], piv[i]):
+            return False
+        if i < n - 1:
+            for c in range(6):
+                for r in range(6):
+                    col[r] = U[i, r, c]
+                lu6_solve(D[i], piv[i], col)
+                for r in range(6):
+                    U[i, r, c] = col[r]
+    return True
+
+
+@njit(cache=True)
+def blocktri_solve(D, U, L, piv, n, b):
+    """Solve with the factors of blocktri_factor; b (n x 6) is overwritten by the solution."""
+    for i in range(n):
+        if i > 0:
+            for r in range(6):
+                s = 0.0
+                for k in range(6):
+                    s += L[i - 1, r, k] * b[i - 1, k]
+                b[i, r] -= s
+        lu6_solve(D[i], piv[i], b[i])
+    for i in range(n - 2, -1, -1):
+        for r in range(6):
+            s = 0.0
+            for k in range(6):
+                s += U[i, r, k] * b[i + 1, k]
+            b[i, r] -= s
+
+
+# ---------------------------------------------------------------------------------------------
+# Assembly and drivers (one body at a time; views into the concatenated arrays)
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def make_scratch():
+    return (np.empty((9, 3, 3)), np.empty((3, 12)), np.empty((7, 12)), np.empty((7, 7)),
+            np.empty((7, 12)), np.empty((12, 12)), np.empty((10, 12)), np.empty(12),
+            np.empty((12, 12)), np.empty(12), np.empty(12))
+
+
+@njit(cache=True)
+def node_rotations(state, Rn, n):
+    for i in range(n):
+        quat_to_matrix(state[i, S_Q], state[i, S_Q + 1], state[i, S_Q + 2], state[i, S_Q + 3],
+                       Rn[i])
+
+
+@njit(cache=True)
+def assemble(state, vel_col, acc_col, fixed, loads, load_scale, eprop, eframe, eqline,
+             line_scale, cM, cC, cK, want_K, Rn, resid, D, U, L, n, ne, scratch):
+    """Residual (element forces - nodal loads) of one body and, if want_K, its iteration
+    matrix as blocks. Rows and columns of fixed DOFs become identity with zero residual.
+    vel_col / acc_col: first column of the velocity / acceleration in `state` (6 each)."""
+    m33, GT, Bm, Ka, KB, Kloc, v12, f12, K12, vel12, acc12 = scratch
+    q3 = np.empty(3)
+    for i in range(n):
+        for k in range(6):
+            resid[i, k] = -load_scale * loads[i, k]
+    if want_K:
+        for i in range(n):
+            for r in range(6):
+                for c in range(6):
+                    D[i, r, c] = 0.0
+                    U[i, r, c] = 0.0
+                    L[i, r, c] = 0.0
+    for e in range(ne):
+        a = e
+        b = e + 1
+        for k in range(6):
+            vel12[k] = state[a, vel_col + k]
+            vel12[6 + k] = state[b, vel_col + k]
+            acc12[k] = state[a, acc_col + k]
+            acc12[6 + k] = state[b, acc_col + k]
+        for k in range(3):
+            q3[k] = line_scale * eqline[e, k]
+        element_eval(state[a, S_X:S_X + 3], state[b, S_X:S_X + 3], Rn[a], Rn[b], eframe[e],
+                     eprop[e], q3, vel12, acc12, cM, cC, cK, want_K, f12, K12,
+                     m33, GT, Bm, Ka, KB, Kloc, v12)
+        for k in range(6):
+            resid[a, k] += f12[k]
+            resid[b, k] += f12[6 + k]
+        if want_K:
+            for r in range(6):
+                for c in range(6):
+                    D[a, r, c] += K12[r, c]
+                    U[a, r, c] += K12[r, 6 + c]
+                    L[a, r, c] += K12[6 + r, c]
+                    D[b, r, c] += K12[6 + r, 6 + c]
+    for i in range(n):
+        for k in range(6):
+            if fixed[i, k] > 0.5:
+                resid[i, k] = 0.0
+                if want_K:
+                    for j in range(6):
+                        D[i, k, j] = 0.0
+                        D[i, j, k] = 0.0
+                        if i < n - 1:
+                            U[i, k, j] = 0.0
+                            L[i, j, k] = 0.0
+                        if i > 0:
+                            L[i - 1, k, j] = 0.0
+                            U[i - 1, j, k] = 0.0
+                    D[i, k, k] = 1.0
+
+
+@njit(cache=True)
+def correction_size(delta, n, length):
+    """Largest correction: translations relative to the body length, rotations in rad."""
+    c = 0.0
+    for i in range(n):
+        for k in range(3):
+            c = max(c, abs(delta[i, k]) / length)
+            c = max(c, abs(delta[i, 3 + k]))
+    return c
+
+
+@njit(cache=True)
+def max_abs(a, n):
+    m = 0.0
+    for i in range(n):
+        for k in range(6):
+            v = abs(a[i, k])
+            if not (v <= m):  # also catches NaN
+                m = v
+    return m
+
+
+@njit(cache=True)
+def set_configuration(state, work, Rn, n):
+    """Positions and quaternions at the end of the substep from the start values and the
+    increment: x = x_n + du, q = exp(dtheta) q_n (exact exponential map)."""
+    for i in range(n):
+        for k in range(3):
+            state[i, S_X + k] = work[i, W_X + k] + work[i, W_DQ + k]
+        e0, e1, e2, e3 = quat_exp(work[i, W_DQ + 3], work[i, W_DQ + 4], work[i, W_DQ + 5])
+        w, x, y, z = quat_mul(e0, e1, e2, e3, work[i, W_Q], work[i, W_Q + 1], work[i, W_Q + 2],
+                              work[i, W_Q + 3])
+        nq = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        state[i, S_Q] = w * nq
+        state[i, S_Q + 1] = x * nq
+        state[i, S_Q + 2] = y * nq
+        state[i, S_Q + 3] = z * nq
+        quat_to_matrix(state[i, S_Q], state[i, S_Q + 1], state[i, S_Q + 2], state[i, S_Q + 3],
+                       Rn[i])
+
+
+@njit(cache=True)
+def set_kinematics(state, work, n, h, am, af, beta, gamma, fixed):
+    """Generalized-alpha (Arnold & Bruls) velocity, acceleration and pseudo-acceleration at
+    the end of the substep from the increment dq:
+        dq = h v_n + h^2 ((1/2 - beta) a_n + beta a_n+1)
+        v_n+1 = v_n + h ((1 - gamma) a_n + gamma a_n+1)
+        (1 - am) a_n+1 + am a_n = (1 - af) vd_n+1 + af vd_n."""
+    ib = 1.0 / (beta * h * h)
+    for i in range(n):
+        for k in range(6):
+            if fixed[i, k] > 0.5:
+                state[i, S_V + k] = 0.0
+                state[i, S_VD + k] = 0.0
+                state[i, S_A + k] = 0.0
+                continue
+            an = work[i, W_A + k]
+            a1 = (work[i, W_DQ + k] - h * work[i, W_V + k] - h * h * (0.5 - beta) * an) * ib
+            state[i, S_A + k] = a1
+            state[i, S_V + k] = work[i, W_V + k] + h * ((1.0 - gamma) * an + gamma * a1)
+            state[i, S_VD + k] = ((1.0 - am) * a1 + am * an - af * work[i, W_VD + k]) / (1.0 - af)
+
+
+@njit(cache=True)
+def initial_acceleration(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L, piv, work,
+                         n, ne, scratch):
+    """Accelerations that satisfy the equations of motion at the current state:
+    M vd = f_ext - f_int - C v."""
+    node_rotations(state, Rn, n)
+    for i in range(n):
+        for k in range(6):
+            work[i, W_VEL0 + k] = 0.0
+    resid = work[:, W_R:W_R + 6]
+    # The residual with zero acceleration is f_int + C v - f_ext.
+    for i in range(n):
+        for k in range(6):
+            state[i, S_VD + k] = 0.0
+    assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
+             1.0, 0.0, 0.0, True, Rn, resid, D, U, L, n, ne, scratch)
+    if not blocktri_factor(D, U, L, piv, n):
+        return False
+    blocktri_solve(D, U, L, piv, n, resid)
+    for i in range(n):
+        for k in range(6):
+            a = 0.0 if fixed[i, k] > 0.5 else -resid[i, k]
+            state[i, S_VD + k] = a
+            state[i, S_A + k] = a
+    return True
+
+
+@njit(cache=True)
+def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L, piv, work,
+                    n, ne, h, am, af, beta, gamma, tol, length, maxit, full_newton, refresh,
+                    scratch, out):
+    """One implicit substep of one body. out: [status, iterations, residual, correction,
+    factorisations]; status 0 = converged. `refresh` False reuses the factorised matrix of
+    the previous substep (modified Newton), refreshed again when convergence slows."""
+    for i in range(n):
+        for k in range(3):
+            work[i, W_X + k] = state[i, S_X + k]
+        for k in range(4):
+            work[i, W_Q + k] = state[i, S_Q + k]
+        for k in range(6):
+            vn = state[i, S_V + k]
+            an = state[i, S_A + k]
+            vdn = state[i, S_VD + k]
+            work[i, W_V + k] = vn
+            work[i, W_A + k] = an
+            work[i, W_VD + k] = vdn
+            # predictor: vd_n+1 = vd_n
+            a1 = (vdn - am * an) / (1.0 - am)
+            work[i, W_DQ + k] = 0.0 if fixed[i, k] > 0.5 else \
+                h * vn + h * h * ((0.5 - beta) * an + beta * a1)
+    cM = (1.0 - am) / ((1.0 - af) * beta * h * h)
+    cC = gamma / (beta * h)
+    resid = work[:, W_R:W_R + 6]
+    corr_prev = 0.0
+    factors = 0
+    out[0] = 1.0
+    for it in range(maxit):
+        set_configuration(state, work, Rn, n)
+        set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
+        assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
+                 cM, cC, 1.0, refresh, Rn, resid, D, U, L, n, ne, scratch)
+        rnorm = max_abs(resid, n)
+        out[1] = it + 1
+        out[2] = rnorm
+        if not (rnorm < 1e300):
+            out[0] = 3.0
+            out[4] = factors
+            return
+        if refresh:
+            factors += 1
+            if not blocktri_factor(D, U, L, piv, n):
+                out[0] = 2.0
+                out[4] = factors
+                return
+            refresh = False
+        blocktri_solve(D, U, L, piv, n, resid)
+        for i in range(n):
+            for k in range(6):
+                work[i, W_DQ + k] -= resid[i, k]
+        corr = correction_size(resid, n, length)
+        out[3] = corr
+        if not (corr < 1e300):
+            out[0] = 3.0
+            break
+        if corr <= tol:
+            set_configuration(state, work, Rn, n)
+            set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
+            out[0] = 0.0
+            break
+        if full_newton or (it >= 1 and corr > REFRESH_CONTRACTION * corr_prev):
+            refresh = True
+        corr_prev = corr
+    out[4] = factors
+
+
+@njit(cache=True)
+def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body_int,
+                   body_real, initialized, blocks, piv, work, Rn, stats):
+    """Advance every body over [t, t + dt] with nsub[b] equal substeps. Returns the index of
+    the first body that failed (its stats row says how), or -1."""
+    scratch = make_scratch()
+    out = np.zeros(5)
+    for b in range(body_int.shape[0]):
+        s = body_int[b, B_NODE0]
+        n = body_int[b, B_NODES]
+        es = body_int[b, B_ELEM0]
+        ne = body_int[b, B_ELEMS]
+        maxit = body_int[b, B_MAXIT]
+        full = body_int[b, B_FULL_NEWTON] != 0
+        am = body_real[b, R_ALPHA_M]
+        af = body_real[b, R_ALPHA_F]
+        beta = body_real[b, R_BETA]
+        gamma = body_real[b, R_GAMMA]
+        tol = body_real[b, R_TOL]
+        length = body_real[b, R_LENGTH]
+        st = state[s:s + n]
+        fx = fixed[s:s + n]
+        ld = loads[s:s + n]
+        ep = eprop[es:es + ne]
+        ef = eframe[es:es + ne]
+        eq = eqline[es:es + ne]
+        D = blocks[s:s + n, 0]
+        U = blocks[s:s + n, 1]
+        L = blocks[s:s + n, 2]
+        pv = piv[s:s + n]
+        wk = work[s:s + n]
+        rn = Rn[s:s + n]
+        for k in range(STAT_COLUMNS):
+            stats[b, k] = 0.0
+        if initialized[b] == 0:
+            if not initial_acceleration(st, fx, ld, ep, ef, eq, rn, D, U, L, pv, wk, n, ne,
+                                        scratch):
+                stats[b, ST_FAILED] = 2.0
+                stats[b, ST_TIME] = t
+                return b
+            initialized[b] = 1
+        h = dt / nsub[b]
+        for k in range(nsub[b]):
+            dynamic_substep(st, fx, ld, ep, ef, eq, rn, D, U, L, pv, wk, n, ne, h, am, af,
+                            beta, gamma, tol, length, maxit, full, k == 0, scratch, out)
+            stats[b, ST_ITERATIONS] += out[1]
+            stats[b, ST_MAX_ITER] = max(stats[b, ST_MAX_ITER], out[1])
+            stats[b, ST_FACTORS] += out[4]
+            stats[b, ST_SUBSTEPS] += 1
+            stats[b, ST_RESIDUAL] = out[2]
+            stats[b, ST_CORRECTION] = out[3]
+            if out[0] != 0.0:
+                stats[b, ST_FAILED] = out[0]
+                stats[b, ST_TIME] = t + k * h
+                return b
+    return -1
+
+
+@njit(cache=True)
+def static_newton(state, fixed, loads, load_scale, eprop, eframe, eqline, line_scale, Rn,
+                  D, U, L, piv, work, n, ne, tol, length, maxit, out):
+    """Full Newton for the static equilibrium of one body under load_scale * nodal loads and
+    line_scale * line loads. Rotations are updated by exp(dw) q (exact). out as in
+    dynamic_substep. Velocities and accelerations are ignored (zero)."""
+    scratch = make_scratch()
+    for i in range(n):
+        for k in range(6):
+            work[i, W_VEL0 + k] = 0.0
+    resid = work[:, W_R:W_R + 6]
+    zeros = np.zeros((n, STATE_COLUMNS))
+    out[0] = 1.0
+    out[4] = 0.0
+    for it in range(maxit):
+        node_rotations(state, Rn, n)
+        for i in range(n):
+            for k in range(7):
+                zeros[i, k] = state[i, k]
+        assemble(zeros, S_V, S_VD, fixed, loads, load_scale, eprop, eframe, eqline, line_scale,
+                 0.0, 0.0, 1.0, True, Rn, resid, D, U, L, n, ne, scratch)
+        rnorm = max_abs(resid, n)
+        out[1] = it + 1
+        out[2] = rnorm
+        if not (rnorm < 1e300):
+            out[0] = 3.0
+            return
+        out[4] += 1
+        if not blocktri_factor(D, U, L, piv, n):
+            out[0] = 2.0
+            return
+        blocktri_solve(D, U, L, piv, n, resid)
+        for i in range(n):
+            for k in range(3):
+                state[i, S_X + k] -= resid[i, k]
+            e0, e1, e2, e3 = quat_exp(-resid[i, 3], -resid[i, 4], -resid[i, 5])
+            w, x, y, z = quat_mul(e0, e1, e2, e3, state[i, S_Q], state[i, S_Q + 1],
+                                  state[i, S_Q + 2], state[i, S_Q + 3])
+            nq = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+            state[i, S_Q] = w * nq
+            state[i, S_Q + 1] = x * nq
+            state[i, S_Q + 2] = y * nq
+            state[i, S_Q + 3] = z * nq
+        corr = correction_size(resid, n, length)
+        out[3] = corr
+        if not (corr < 1e300):
+            out[0] = 3.0
+            return
+        if corr <= tol:
+            out[0] = 0.0
+            return
+
+
+@njit(cache=True)
+def assemble_matrix(state, fixed, loads, eprop, eframe, eqline, cM, cC, cK, Rn, D, U, L, resid,
+                    n, ne):
+    """Residual and iteration-matrix blocks of one body at its current state (for tests,
+    linearised eigenvalue problems and diagnostics)."""
+    scratch = make_scratch()
+    node_rotations(state, Rn, n)
+    assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0, cM, cC, cK, True,
+             Rn, resid, D, U, L, n, ne, scratch)
+
+
+@njit(cache=True)
+def body_energy(state, eprop, eframe, Rn, n, ne):
+    """(strain energy, kinetic energy) of one body."""
+    scratch = make_scratch()
+    m33 = scratch[0]
+    v12 = scratch[6]
+    vel = np.empty(12)
+    node_rotations(state, Rn, n)
+    strain = 0.0
+    kinetic = 0.0
+    for e in range(ne):
+        for k in range(6):
+            vel[k] = state[e, S_V + k]
+            vel[6 + k] = state[e + 1, S_V + k]
+        s, k_ = element_energy(state[e, S_X:S_X + 3], state[e + 1, S_X:S_X + 3], Rn[e], Rn[e + 1],
+                               eframe[e], eprop[e], vel, m33, v12)
+        strain += s
+        kinetic += k_
+    return strain, kinetic
