@@ -86,7 +86,7 @@ def in_unit_interval(x) -> bool:
 
 def _type_name(kind) -> str:
     return {float: "a number", int: "an integer", str: "a string", bool: "true or false",
-            list: "a list"}.get(kind, "a table")
+            list: "a list", dict: "a table"}.get(kind, "a table")
 
 
 def _convert(value, fld: Field, where: str, origin: str):
@@ -113,6 +113,9 @@ def _convert(value, fld: Field, where: str, origin: str):
         if fld.choices is not None and value not in fld.choices:
             raise CaseError(f"{origin}: {where} must be one of {', '.join(map(repr, fld.choices))}, "
                             f"got {value!r}")
+    elif kind is dict:  # a free-form table, validated further by its owner
+        if not isinstance(value, dict):
+            raise CaseError(f"{origin}: [{where}] must be a table, got {_describe(value)}")
     elif kind is list:
         if not isinstance(value, list):
             raise CaseError(f"{origin}: {where} must be a list, got {_describe(value)}")

@@ -44,6 +44,10 @@ class StructureBackend(ABC):
     def advance(self, t: float, dt: float, loads: dict[str, NodalLoads]) -> None:
         """Advance every body from t to t + dt under the given nodal loads."""
 
+    def set_initial_loads(self, loads: dict[str, NodalLoads]) -> None:
+        """Loads acting at the start time (sent by the first participant before the first
+        window), so that a backend can start from consistent accelerations. Optional."""
+
     def save_state(self) -> Any:
         raise BackendError(f"{type(self).__name__} cannot save its state")
 

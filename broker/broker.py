@@ -1,0 +1,255 @@
+"""The broker: owner of the case and of the run's control plane and results file.
+
+It runs an embedded Zenoh router (or joins an external one), waits for the participants the
+case names, checks their protocol version and interfaces, hands each its case section, says
+START, watches liveliness, writes every completed window into results.h5, and on any failure
+(a participant's ABORT, a participant that disappears, a timeout, Ctrl-C) tells everyone to
+stop, closes the file and leaves a one-line cause in `status.json` beside it.
+"""
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from protocol.messages import PROTOCOL_VERSION, Message, MsgType, ProtocolError, decode, encode
+from protocol.session import Keys, open_session, session_config
+
+from .results import ResultsWriter
+
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+
+
+class RunFailed(Exception):
+    pass
+
+
+@dataclass
+class Member:
+    name: str
+    node: str
+    joined: bool = False
+    interface: dict | None = None
+    done: bool = False
+    alive: bool = False
+    last_time: float = 0.0
+    windows: int = 0
+    not_converged: int = 0
+    info: dict = field(default_factory=dict)
+
+
+class Broker:
+    def __init__(self, case: dict, *, case_source: str, run_id: str, out_dir: Path,
+                 listen: str | None, router: str | None, command: list[str]):
+        self.case = case
+        self.keys = Keys(run_id)
+        self.run_id = run_id
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        names = case["coupling"]["participants"]
+        self.members = {n: Member(n, case[n]["node"]) for n in names}
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.writer = ResultsWriter(self.out_dir / "results.h5", run_id=run_id, case=case,
+                                    case_source=case_source, command=command,
+                                    flush_interval=case["output"]["flush_interval"])
+        if router:
+            conf = session_config("peer", connect=[router], listen=[])
+        else:
+            conf = session_config("router", listen=[listen])
+        self.session = open_session(conf)
+        s = self.session
+        self._subs = [s.declare_subscriber(self.keys.to_broker, self._on_message),
+                      s.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
+                                                        history=True)]
+        self._token = s.liveliness().declare_token(self.keys.alive("broker"))
+        self.started = time.monotonic()
+        self.windows_done = 0
+
+    # Zenoh callbacks only enqueue: all decisions happen on the main thread.
+    def _on_message(self, sample):
+        self.events.put(("msg", sample.payload.to_bytes()))
+
+    def _on_alive(self, sample):
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.events.put(("alive", (who, sample.kind == zenoh.SampleKind.PUT)))
+
+    def _send(self, key: str, mtype: MsgType, meta: dict | None = None) -> None:
+        self.session.put(key, encode(Message(mtype, self.run_id, "broker", meta=meta)))
+
+    def _abort_all(self, reason: str) -> None:
+        self._send(self.keys.broadcast, MsgType.ABORT, {"reason": reason})
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> int:
+        state, cause = "failed", "unknown"
+        try:
+            self._join_phase()
+            self._run_phase()
+            state, cause = "completed", ""
+            self._send(self.keys.broadcast, MsgType.STOP)
+            return EXIT_OK
+        except RunFailed as e:
+            cause = str(e)
+            self._abort_all(cause)
+            return EXIT_FAILED
+        except KeyboardInterrupt:
+            state, cause = "interrupted", "interrupted by the user"
+            self._abort_all("the run was interrupted (Ctrl-C)")
+            return EXIT_INTERRUPTED
+        finally:
+            status = state if not cause else f"{state}: {cause}"
+            self.writer.close(status)
+            (self.out_dir / "status.json").write_text(json.dumps(
+                {"state": state, "cause": cause, "windows": self.windows_done,
+                 "wall_s": round(time.monotonic() - self.started, 3)}) + "\n")
+            time.sleep(0.1)  # let the STOP/ABORT leave before the router goes
+            try:
+                self._token.undeclare()
+                self.session.close()
+            except Exception:  # noqa: BLE001
+                pass
+            if cause:
+                print(f"cosim: error: {cause}", file=sys.stderr, flush=True)
+
+    def _next_event(self, timeout: float):
+        try:
+            return self.events.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def _join_phase(self) -> None:
+        deadline = time.monotonic() + self.case["run"]["join_timeout"]
+        while not all(m.interface is not None for m in self.members.values()):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                missing = [f"{m.name!r} ({m.node})" for m in self.members.values()
+                           if m.interface is None]
+                never = [m for m in self.members.values() if not m.joined]
+                how = "never joined" if never else "joined but did not declare its interface"
+                raise RunFailed(f"participant{'s' if len(missing) > 1 else ''} "
+                                f"{', '.join(missing)} {how} within "
+                                f"{self.case['run']['join_timeout']:g} s (run id "
+                                f"{self.run_id!r}); start it with "
+                                f"`cosim <node> --name NAME --run-id {self.run_id}`")
+            ev = self._next_event(min(left, 0.2))
+            if ev is not None:
+                self._handle(ev, joining=True)
+        self._check_interfaces()
+        self.writer.declare({m.name: {k: tuple(v) for k, v in m.interface["outputs"].items()}
+                             for m in self.members.values()})
+        self._send(self.keys.broadcast, MsgType.START)
+        print(f"cosim: run {self.run_id}: {', '.join(self.members)} joined; started",
+              flush=True)
+
+    def _check_interfaces(self) -> None:
+        a, b = (self.members[n] for n in self.case["coupling"]["participants"])
+        ba, bb = a.interface["bodies"], b.interface["bodies"]
+        if set(ba) != set(bb):
+            raise RunFailed(f"interfaces do not match: {a.name!r} couples bodies {sorted(ba)}, "
+                            f"{b.name!r} provides {sorted(bb)}")
+        for body in ba:
+            if ba[body] != bb[body]:
+                raise RunFailed(f"interfaces do not match: body {body!r} has {ba[body]} nodes in "
+                                f"{a.name!r} and {bb[body]} in {b.name!r}")
+
+    def _run_phase(self) -> None:
+        end = self.case["run"]["end_time"]
+        interval = self.case["output"]["progress_interval"]
+        last_print = time.monotonic()
+        while not all(m.done for m in self.members.values()):
+            ev = self._next_event(0.2)
+            if ev is not None:
+                self._handle(ev, joining=False)
+            now = time.monotonic()
+            if now - last_print >= interval:
+                last_print = now
+                self._progress(end)
+        self._progress(end)
+        bad = sum(m.not_converged for m in self.members.values())
+        if bad:
+            print(f"cosim: warning: {bad} window(s) reached coupling.max_iterations without "
+                  f"converging (see coupling/*/converged in results.h5)", file=sys.stderr,
+                  flush=True)
+
+    def _progress(self, end: float) -> None:
+        first = self.members[self.case["coupling"]["participants"][0]]
+        elapsed = time.monotonic() - self.started
+        t = first.last_time
+        rate = first.windows / elapsed if elapsed > 0 else 0.0
+        eta = (end - t) * elapsed / t if t > 0 else float("nan")
+        print(f"  t = {t:.6g} / {end:g} s ({100 * t / end:5.1f} %)  windows {first.windows}  "
+              f"{rate:.1f} windows/s  ETA {eta:.0f} s", flush=True)
+
+    def _handle(self, ev, joining: bool) -> None:
+        kind, payload = ev
+        if kind == "alive":
+            who, up = payload
+            m = self.members.get(who)
+            if m is None:
+                return
+            m.alive = up
+            if not up and m.joined and not m.done:
+                raise RunFailed(f"participant {who!r} ({m.node}) disappeared: its process died "
+                                f"or lost its connection")
+            return
+        try:
+            msg = decode(payload)
+        except ProtocolError as e:
+            print(f"cosim: warning: ignored a malformed message: {e}", file=sys.stderr)
+            return
+        if msg.run_id != self.run_id:
+            return
+        m = self.members.get(msg.sender)
+        if m is None:
+            if msg.type == MsgType.JOIN:
+                key = self.keys.control(msg.sender)
+                self._send(key, MsgType.CONFIG, {"error": (
+                    f"participant {msg.sender!r} is not in case {self.case['run']['name']!r} "
+                    f"(it names {', '.join(self.members)})")})
+            return
+        if msg.type == MsgType.JOIN:
+            self._on_join(m, msg)
+        elif msg.type == MsgType.INTERFACE:
+            m.interface = msg.meta
+        elif msg.type == MsgType.REPORT:
+            m.windows += 1
+            m.last_time = msg.meta["time"]
+            self.writer.window(m.name, msg.meta, msg.arrays, time.monotonic() - self.started)
+            if m.name == self.case["coupling"]["participants"][0]:
+                self.windows_done = m.windows
+        elif msg.type == MsgType.DONE:
+            m.done = True
+            m.not_converged = int((msg.meta or {}).get("not_converged_windows", 0))
+        elif msg.type == MsgType.ABORT:
+            raise RunFailed((msg.meta or {}).get("reason", f"{m.name} aborted"))
+
+    def _on_join(self, m: Member, msg: Message) -> None:
+        meta = msg.meta or {}
+        key = self.keys.control(m.name)
+        error = None
+        if meta.get("protocol_version") != PROTOCOL_VERSION:
+            error = (f"participant {m.name!r} speaks protocol version "
+                     f"{meta.get('protocol_version')}, the broker {PROTOCOL_VERSION}")
+        elif meta.get("node") != m.node:
+            error = (f"participant {m.name!r} was started as a {meta.get('node')!r} node but the "
+                     f"case makes it a {m.node!r} node")
+        if error:
+            self._send(key, MsgType.CONFIG, {"error": error})
+            raise RunFailed(error)
+        m.joined = True
+        m.info = meta
+        self._send(key, MsgType.CONFIG, {
+            "run": self.case["run"], "coupling": self.case["coupling"],
+            "section": self.case[m.name], "run_id": self.run_id})
+
+
+def install_sigterm_as_interrupt() -> None:
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, handler)

@@ -1,0 +1,129 @@
+"""The `cosim` command line.
+
+    cosim run CASE [--set KEY=VALUE ...] [--out DIR]      broker + participants on loopback
+    cosim broker CASE [--set ...] --out DIR [--listen EP | --router EP] [--run-id ID]
+    cosim fluid|structure|oscillator [--name N] [--run-id ID] [--connect EP] [--listen EP]
+    cosim check CASE [--set ...]                          validate a case and print it
+    cosim keys                                            document every case key
+
+Exit status: 0 success, 1 run failure, 2 bad command line or case, 130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+from protocol.schema import CaseError, describe
+
+NODE_PROGRAMS = {
+    "fluid": "fluid_node.node",
+    "structure": "structure_node.node",
+    "oscillator": "oscillator_node.node",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2, no usage dump
+        print(f"cosim: error: {message} (see cosim {self.prog.split()[-1]} --help)",
+              file=sys.stderr)
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from protocol.runner import node_arguments
+
+    parser = _Parser(prog="cosim", description="Partitioned fluid-structure co-simulation "
+                     "over Zenoh")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run a case: broker and participants as separate processes")
+    run.add_argument("case", help="case file (TOML)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a case key, e.g. coupling.scheme=serial-implicit")
+    run.add_argument("--out", help="output directory (default runs/<case>-<time>)")
+
+    br = sub.add_parser("broker", help="run the broker alone (multi-host runs)")
+    br.add_argument("case")
+    br.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    br.add_argument("--out", required=True, help="output directory for results.h5")
+    br.add_argument("--run-id", default="default", help="run id the participants must use")
+    where = br.add_mutually_exclusive_group()
+    where.add_argument("--listen", default=None,
+                       help="endpoint of the embedded router (default tcp/127.0.0.1:7447; "
+                            "tcp/0.0.0.0:7447 for other hosts)")
+    where.add_argument("--router", default=None,
+                       help="connect to an external Zenoh router at this endpoint instead")
+
+    for node in NODE_PROGRAMS:
+        p = sub.add_parser(node, help=f"run the {node} participant alone")
+        node_arguments(p, default_name=node if node != "oscillator" else "mass1")
+
+    chk = sub.add_parser("check", help="validate a case and print it with defaults filled in")
+    chk.add_argument("case")
+    chk.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+
+    sub.add_parser("keys", help="list every case key with its type, unit and default")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(argv)
+    try:
+        return _dispatch(args, argv)
+    except CaseError as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+def _dispatch(args, argv) -> int:
+    from .case import load_case
+
+    if args.command in NODE_PROGRAMS:
+        return importlib.import_module(NODE_PROGRAMS[args.command]).main(args)
+    if args.command == "keys":
+        from .case import FIXED, NODE_MODULES
+        for name, table in FIXED.items():
+            print(f"[{name}]")
+            print("\n".join("  " + line for line in describe(table, name)))
+        for node, module in NODE_MODULES.items():
+            mod = importlib.import_module(module)
+            print(f"[<participant>]  node = \"{node}\"")
+            print("\n".join("  " + line for line in describe(mod.SECTION, "<participant>")))
+        return 0
+    case = load_case(args.case, args.set)
+    if args.command == "check":
+        print(json.dumps(case, indent=2))
+        return 0
+    if args.command == "run":
+        from .launcher import run
+        return run(args.case, case, args.set, args.out)
+    if args.command == "broker":
+        from protocol.session import check_run_id
+
+        from .broker import Broker, install_sigterm_as_interrupt
+        install_sigterm_as_interrupt()
+        try:
+            check_run_id(args.run_id)
+        except ValueError as e:
+            raise CaseError(str(e)) from None
+        listen = args.listen or (None if args.router else "tcp/127.0.0.1:7447")
+        try:
+            broker = Broker(case, case_source=Path(args.case).read_text(), run_id=args.run_id,
+                            out_dir=Path(args.out), listen=listen, router=args.router,
+                            command=[Path(sys.argv[0]).name, *argv])
+        except (ConnectionError, OSError) as e:
+            print(f"cosim: error: broker: {e}", file=sys.stderr)
+            return 1
+        return broker.run()
+    raise AssertionError(args.command)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

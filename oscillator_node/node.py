@@ -1,0 +1,63 @@
+"""The oscillator participant's solver loop.
+
+Mass 1 obeys m1 a1 + (k1 + k12) u1 = k12 u2, with u2 the partner's displacement at the end
+of the window as read from the coupling; trapezoidal rule, implicit in u1. It writes the
+force on the partner, k12 (u1 - u2), along x. At convergence of an implicit scheme the pair
+is exactly the monolithic trapezoidal discretisation of the two-mass system.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from protocol.data import NodalLoads
+
+from .section import validate_section
+
+
+def solve(p, section: dict) -> None:
+    s = validate_section(section, p.name, "the case section sent by the broker")
+    m, k1, k12 = s["mass"], s["stiffness"], s["coupling_stiffness"]
+    body = s["partner"]
+    anchor = np.array(s["partner_anchor"])
+    u, v = s["displacement"], s["velocity"]
+
+    def partner_u(state) -> float:
+        return float(state.position[0, 0] - anchor[0])
+
+    def load(u1, u2) -> NodalLoads:
+        loads = NodalLoads.zeros(1)
+        loads.force[0, 0] = k12 * (u1 - u2)
+        return loads
+
+    outputs = {f"participants/{p.name}/time": (), f"participants/{p.name}/displacement": (),
+               f"participants/{p.name}/velocity": ()}
+    p.initialize(bodies={body: 1}, outputs=outputs)
+    u2 = partner_u(p.read_initial(body))
+    p.write_initial(body, load(u, u2))
+    a = (-(k1 + k12) * u + k12 * u2) / m
+    pattern, n = s["window_pattern"], 0
+    saved = None
+    while p.is_coupling_ongoing():
+        if p.requires_writing_checkpoint():
+            saved = (u, v, a, n)
+        dt = min(s["window"] * pattern[n % len(pattern)], p.max_window_size()) \
+            if p.iteration == 0 else p.window_size()
+        u2_end = partner_u(p.read(body))
+        keff = k1 + k12 + 4 * m / dt ** 2
+        u_new = (k12 * u2_end + m * (4 * u / dt ** 2 + 4 * v / dt + a)) / keff
+        v_new = 2 * (u_new - u) / dt - v
+        a_new = 4 * (u_new - u) / dt ** 2 - 4 * v / dt - a
+        p.write(body, load(u_new, u2_end))
+        p.record(f"participants/{p.name}/time", p.t + dt)
+        p.record(f"participants/{p.name}/displacement", u_new)
+        p.record(f"participants/{p.name}/velocity", v_new)
+        p.advance(dt)
+        if p.requires_reading_checkpoint():
+            u, v, a, n = saved
+        else:
+            u, v, a, n = u_new, v_new, a_new, n + 1
+
+
+def main(args) -> int:
+    from protocol.runner import node_main
+    return node_main("oscillator", solve, args)

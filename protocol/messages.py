@@ -1,0 +1,215 @@
+"""Wire format of every message the broker and the participants exchange.
+
+A message is a fixed little-endian header, three short strings (run id, sender, body), an
+optional JSON document (control messages) and zero or more named float64 arrays with their
+shapes (data messages), each array 8-byte aligned so the receiver can view it without a copy.
+
+    header  <4s H B B q i H H d d>  magic "CSIM", protocol version, type, flags,
+                                    window index, iteration, array count, JSON length (kB=0),
+                                    time [s], dt [s]
+    strings u8 length + UTF-8, three times: run id, sender, body
+    json    u32 length + UTF-8 JSON (length 0: none)
+    arrays  per array: u8 name length, name, u8 ndim, ndim x u32 dims, padding to 8, data
+
+`decode` checks the structure (magic, version, lengths, finite values) and raises
+`ProtocolError` saying what is wrong; what the receiver expects of a message (its type,
+window, shapes) is checked by `expect` so that nothing is applied from a bad message.
+"""
+from __future__ import annotations
+
+import enum
+import json
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PROTOCOL_VERSION = 1
+MAGIC = b"CSIM"
+_HEADER = struct.Struct("<4sHBBqiHIdd")
+
+
+class MsgType(enum.IntEnum):
+    JOIN = 1        # participant -> broker: name, node kind, versions
+    CONFIG = 2      # broker -> participant: its case section and the coupling settings
+    INTERFACE = 3   # participant -> broker: bodies, node counts, declared outputs
+    START = 4       # broker -> all: every participant is ready and compatible
+    LOADS = 5       # first -> second: nodal loads of one body for (window, iteration)
+    STATE = 6       # second -> first: nodal state of one body for (window, iteration)
+    ITERATE = 7     # second -> first: the window did not converge, repeat it (arrays: none)
+    CONVERGED = 8   # second -> first: the window is complete
+    REPORT = 9      # participant -> broker: per-window coupling log and output records
+    DONE = 10       # participant -> broker: reached the end time, finalized
+    STOP = 11       # broker -> all: the run is over
+    ABORT = 12      # anyone -> all: stop now, with a reason
+
+
+# Flags
+FLAG_NOT_CONVERGED = 1  # on CONVERGED: the iteration limit was reached and the run goes on
+
+
+class ProtocolError(ValueError):
+    """A message was malformed or not what the receiver expected. Nothing was applied."""
+
+
+@dataclass
+class Message:
+    type: MsgType
+    run_id: str
+    sender: str
+    body: str = ""
+    window: int = 0
+    iteration: int = 0
+    time: float = 0.0
+    dt: float = 0.0
+    flags: int = 0
+    meta: dict | None = None
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        where = f" body {self.body!r}" if self.body else ""
+        return (f"{self.type.name} from {self.sender!r}{where} (window {self.window}, "
+                f"iteration {self.iteration})")
+
+
+def _put_str(parts: list, s: str) -> None:
+    b = s.encode()
+    if len(b) > 255:
+        raise ProtocolError(f"string too long for the wire ({len(b)} bytes > 255): {s[:40]!r}...")
+    parts.append(bytes((len(b),)))
+    parts.append(b)
+
+
+def encode(msg: Message) -> bytes:
+    """Serialize a message. Arrays are converted to little-endian float64."""
+    meta = b"" if msg.meta is None else json.dumps(msg.meta, separators=(",", ":")).encode()
+    parts = [_HEADER.pack(MAGIC, PROTOCOL_VERSION, int(msg.type), msg.flags, msg.window,
+                          msg.iteration, len(msg.arrays), len(meta), msg.time, msg.dt)]
+    for s in (msg.run_id, msg.sender, msg.body):
+        _put_str(parts, s)
+    parts.append(meta)
+    offset = sum(len(p) for p in parts)
+    for name, arr in msg.arrays.items():
+        a = np.ascontiguousarray(arr, dtype="<f8")
+        head = bytearray()
+        nb = name.encode()
+        head += bytes((len(nb),)) + nb + bytes((a.ndim,))
+        head += struct.pack(f"<{a.ndim}I", *a.shape)
+        pad = (-(offset + len(head))) % 8
+        head += b"\0" * pad
+        parts.append(bytes(head))
+        parts.append(a.tobytes())
+        offset += len(head) + a.nbytes
+    return b"".join(parts)
+
+
+def decode(buf: bytes | memoryview, *, check_finite: bool = True) -> Message:
+    """Parse and structurally validate a message; raise ProtocolError on any defect."""
+    buf = memoryview(buf)
+    n = len(buf)
+    if n < _HEADER.size:
+        raise ProtocolError(f"message too short ({n} bytes, header needs {_HEADER.size})")
+    magic, version, mtype, flags, window, iteration, narr, nmeta, t, dt = _HEADER.unpack_from(buf)
+    if magic != MAGIC:
+        raise ProtocolError(f"not a cosim message (magic {bytes(magic)!r})")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(f"protocol version {version} not supported (this build speaks "
+                            f"version {PROTOCOL_VERSION})")
+    try:
+        mtype = MsgType(mtype)
+    except ValueError:
+        raise ProtocolError(f"unknown message type {mtype}") from None
+    pos = _HEADER.size
+    strings = []
+    for what in ("run id", "sender", "body"):
+        if pos >= n:
+            raise ProtocolError(f"message truncated before its {what}")
+        ln = buf[pos]
+        pos += 1
+        if pos + ln > n:
+            raise ProtocolError(f"message truncated inside its {what}")
+        try:
+            strings.append(bytes(buf[pos:pos + ln]).decode())
+        except UnicodeDecodeError:
+            raise ProtocolError(f"{what} is not UTF-8") from None
+        pos += ln
+    meta = None
+    if nmeta:
+        if pos + nmeta > n:
+            raise ProtocolError("message truncated inside its JSON part")
+        try:
+            meta = json.loads(bytes(buf[pos:pos + nmeta]))
+        except (ValueError, UnicodeDecodeError) as e:
+            raise ProtocolError(f"JSON part is invalid: {e}") from None
+        pos += nmeta
+    arrays = {}
+    for _ in range(narr):
+        if pos >= n:
+            raise ProtocolError("message truncated before an array")
+        ln = buf[pos]
+        name = bytes(buf[pos + 1:pos + 1 + ln]).decode(errors="replace")
+        pos += 1 + ln
+        if pos >= n:
+            raise ProtocolError(f"array {name!r}: truncated before its shape")
+        ndim = buf[pos]
+        pos += 1
+        if pos + 4 * ndim > n:
+            raise ProtocolError(f"array {name!r}: truncated inside its shape")
+        shape = struct.unpack_from(f"<{ndim}I", buf, pos)
+        pos += 4 * ndim
+        pos += (-pos) % 8
+        count = int(np.prod(shape, dtype=np.int64)) if ndim else 1
+        nbytes = 8 * count
+        if pos + nbytes > n:
+            raise ProtocolError(f"array {name!r} of shape {shape} needs {nbytes} bytes, "
+                                f"only {n - pos} left")
+        a = np.frombuffer(buf, dtype="<f8", count=count, offset=pos).reshape(shape)
+        if check_finite and not np.isfinite(a).all():
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ProtocolError(f"array {name!r} holds a non-finite value at index "
+                                f"{tuple(int(i) for i in bad)}")
+        if name in arrays:
+            raise ProtocolError(f"array {name!r} appears twice")
+        arrays[name] = a
+        pos += nbytes
+    if pos != n:
+        raise ProtocolError(f"{n - pos} unexpected bytes after the last array")
+    return Message(mtype, strings[0], strings[1], strings[2], window, iteration, t, dt, flags,
+                   meta, arrays)
+
+
+def expect(msg: Message, *, run_id: str, types: tuple[MsgType, ...] | MsgType,
+           sender: str | None = None, window: int | None = None,
+           iteration: int | None = None, body: str | None = None,
+           shapes: dict[str, tuple] | None = None) -> Message:
+    """Check that a decoded message is the one the receiver waits for.
+
+    shapes: exact set of array names with their shapes; extra or missing arrays are errors.
+    """
+    types = (types,) if isinstance(types, MsgType) else types
+    what = msg.describe()
+    if msg.run_id != run_id:
+        raise ProtocolError(f"{what}: belongs to run {msg.run_id!r}, this is run {run_id!r}")
+    if msg.type not in types:
+        raise ProtocolError(f"{what}: expected {' or '.join(t.name for t in types)}")
+    if sender is not None and msg.sender != sender:
+        raise ProtocolError(f"{what}: expected it from {sender!r}")
+    if window is not None and msg.window != window:
+        raise ProtocolError(f"{what}: expected window {window}")
+    if iteration is not None and msg.iteration != iteration:
+        raise ProtocolError(f"{what}: expected iteration {iteration}")
+    if body is not None and msg.body != body:
+        raise ProtocolError(f"{what}: expected body {body!r}")
+    if shapes is not None:
+        missing = set(shapes) - set(msg.arrays)
+        extra = set(msg.arrays) - set(shapes)
+        if missing or extra:
+            raise ProtocolError(f"{what}: arrays {sorted(msg.arrays)} do not match the expected "
+                                f"{sorted(shapes)}")
+        for name, shape in shapes.items():
+            if msg.arrays[name].shape != tuple(shape):
+                raise ProtocolError(f"{what}: array {name!r} has shape "
+                                    f"{msg.arrays[name].shape}, expected {tuple(shape)}")
+    if not (np.isfinite(msg.time) and np.isfinite(msg.dt)):
+        raise ProtocolError(f"{what}: non-finite time {msg.time} or dt {msg.dt}")
+    return msg

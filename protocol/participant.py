@@ -1,0 +1,601 @@
+"""The Participant: the one object through which a solver takes part in a coupled run.
+
+In the spirit of preCICE's Participant API, a solver runs a short loop of plain verbs:
+
+    p = Participant("structure", node="structure", run_id=..., connect=[...])
+    section = p.join()                       # its part of the case, from the broker
+    ... build the solver from `section` ...
+    p.write(body, initial_data)              # for every body, before initialize
+    p.initialize(bodies={"blade": 21}, outputs={"bodies/blade/node_position": (21, 3)})
+    while p.is_coupling_ongoing():
+        if p.requires_writing_checkpoint(): save
+        dt = p.window_size()                 # first participant: min(own dt, p.max_window_size())
+        data = p.read(body)                  # state (first) or loads (second) for this window
+        ... advance the solver by dt ...
+        p.write(body, result); p.record(path, values)
+        p.advance(dt)
+        if p.requires_reading_checkpoint(): restore
+    p.finalize()
+
+Roles: the first participant of `coupling.participants` (the fluid) proposes each window's
+size, writes loads and reads states; the second (the structure) reads loads, writes states
+and, in implicit schemes, measures convergence and accelerates the state it sends back.
+Schemes: serial-explicit (first computes loads with S_k, second advances to S_k+1, first
+goes on with S_k+1: the DualSPHysics-Chrono order), parallel-explicit (both advance at
+once on the last data; needs a fixed window), serial-implicit (repeat each window from a
+checkpoint until the interface state converges; constant, Aitken or IQN-ILS acceleration).
+"""
+from __future__ import annotations
+
+import math
+import os
+import queue
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from . import __version__
+from .acceleration import make_accelerator
+from .data import LOAD_FIELDS, STATE_FIELDS, BodyState, NodalLoads
+from .messages import (FLAG_NOT_CONVERGED, Message, MsgType, ProtocolError, decode, encode,
+                       expect)
+from .session import Keys, check_name, open_session, session_config
+
+_POLL = 0.05  # s between checks of the abort flag while blocked
+
+
+class CouplingError(RuntimeError):
+    """The coupled run cannot go on: a peer died, the broker aborted, a window diverged."""
+
+
+class CouplingAborted(CouplingError):
+    """Another process (or the broker) stopped the run; `reason` says why."""
+
+
+@dataclass(frozen=True)
+class CouplingSettings:
+    participants: tuple[str, str]
+    scheme: str
+    end_time: float
+    window: float
+    acceleration: str
+    relaxation: float
+    max_iterations: int
+    on_max_iterations: str
+    relative_tolerance: float
+    absolute_tolerance: float
+    iqn_reuse_windows: int
+
+    @classmethod
+    def from_meta(cls, coupling: dict, run: dict) -> "CouplingSettings":
+        return cls(tuple(coupling["participants"]), coupling["scheme"], run["end_time"],
+                   coupling["window"], coupling["acceleration"], coupling["relaxation"],
+                   coupling["max_iterations"], coupling["on_max_iterations"],
+                   coupling["relative_tolerance"], coupling["absolute_tolerance"],
+                   coupling["iqn_reuse_windows"])
+
+    @property
+    def implicit(self) -> bool:
+        return self.scheme == "serial-implicit"
+
+
+class Participant:
+    def __init__(self, name: str, node: str, *, run_id: str, connect: list[str],
+                 listen: list[str] | None = None, join_timeout: float = 60.0):
+        self.name = check_name(name)
+        self.node = node
+        self.keys = Keys(run_id)
+        self.run_id = run_id
+        self.join_timeout = join_timeout
+        self._abort_reason: str | None = None
+        self._ctl: queue.SimpleQueue = queue.SimpleQueue()
+        self._data: queue.SimpleQueue = queue.SimpleQueue()
+        self._members: set[str] = set()
+        self._finished = False
+        self._started = False
+        self._session = open_session(session_config(
+            "peer", connect=connect,
+            listen=listen if listen is not None else ["tcp/127.0.0.1:0"]))
+        s = self._session
+        self._subs = [
+            s.declare_subscriber(self.keys.control(name), self._on_control),
+            s.declare_subscriber(self.keys.broadcast, self._on_control),
+            s.declare_subscriber(self.keys.data(name), self._on_data),
+        ]
+        self._alive_sub = s.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
+                                                            history=True)
+        self._token = s.liveliness().declare_token(self.keys.alive(name))
+        self._to_broker = s.declare_publisher(self.keys.to_broker, express=True)
+        self._to_peer = None
+        self._out: dict[str, dict[str, np.ndarray]] = {}
+        self._records: dict[str, np.ndarray] = {}
+
+    # ---------------------------------------------------------------- callbacks (Zenoh threads)
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes())
+        except ProtocolError as e:
+            self._abort_reason = self._abort_reason or f"malformed control message: {e}"
+            return
+        if msg.run_id != self.run_id:
+            return
+        if msg.type == MsgType.ABORT:
+            reason = (msg.meta or {}).get("reason", "no reason given")
+            if msg.sender != self.name:
+                self._abort_reason = self._abort_reason or f"{reason}"
+        self._ctl.put(msg)
+
+    def _on_data(self, sample: zenoh.Sample) -> None:
+        self._data.put(sample.payload.to_bytes())
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._members.add(who)
+            return
+        self._members.discard(who)
+        if self._finished or not self._started:
+            if who == "broker" and not self._finished:
+                self._abort_reason = self._abort_reason or "the broker disappeared"
+            return
+        if who == "broker" or who == getattr(self, "peer", None):
+            what = "the broker" if who == "broker" else f"participant {who!r}"
+            self._abort_reason = self._abort_reason or (
+                f"{what} disappeared (its process died or lost its connection)")
+
+    # ---------------------------------------------------------------- blocking helpers
+    def _check_abort(self) -> None:
+        if self._abort_reason is not None:
+            raise CouplingAborted(self._abort_reason)
+
+    def _wait(self, q: queue.SimpleQueue, timeout: float | None, what: str):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            self._check_abort()
+            try:
+                return q.get(timeout=_POLL)
+            except queue.Empty:
+                if deadline is not None and time.monotonic() > deadline:
+                    raise CouplingError(f"{self.name}: timed out after {timeout:.0f} s "
+                                        f"waiting for {what}") from None
+
+    def _wait_control(self, types: tuple[MsgType, ...], timeout: float | None, what: str,
+                      resend=None) -> Message:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        last = 0.0
+        while True:
+            if resend is not None and time.monotonic() - last > 0.5:
+                resend()
+                last = time.monotonic()
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                msg = self._wait(self._ctl, min(0.5, left) if left is not None else 0.5, what)
+            except CouplingError as e:
+                if isinstance(e, CouplingAborted):
+                    raise
+                if deadline is not None and time.monotonic() >= deadline:
+                    raise CouplingError(f"{self.name}: timed out after {timeout:.0f} s "
+                                        f"waiting for {what}") from None
+                continue
+            if msg.type in types:
+                return msg
+
+    def _send(self, pub, msg: Message) -> None:
+        pub.put(encode(msg))
+
+    def _control(self, mtype: MsgType, meta: dict | None = None, **kw) -> Message:
+        return Message(mtype, self.run_id, self.name, meta=meta, **kw)
+
+    # ---------------------------------------------------------------- set-up
+    def join(self) -> dict:
+        """Announce this participant and wait for its case section; returns the section."""
+        join = self._control(MsgType.JOIN, {"node": self.node, "protocol_version": 1,
+                                            "software_version": __version__,
+                                            "host": socket.gethostname(), "pid": os.getpid()})
+        msg = self._wait_control((MsgType.CONFIG,), self.join_timeout,
+                                 "the broker to answer (is it running, on the right endpoint and "
+                                 "run id?)", resend=lambda: self._send(self._to_broker, join))
+        if "error" in msg.meta:
+            raise CouplingError(msg.meta["error"])
+        meta = msg.meta
+        self.config = meta
+        self.settings = CouplingSettings.from_meta(meta["coupling"], meta["run"])
+        first, second = self.settings.participants
+        self.role = "first" if self.name == first else "second"
+        self.peer = second if self.role == "first" else first
+        self._to_peer = self._session.declare_publisher(
+            self.keys.data(self.peer), express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK)
+        return meta["section"]
+
+    def write(self, body: str, data: NodalLoads | BodyState) -> None:
+        """Set this participant's output for `body` in the current window (or the initial one)."""
+        want = NodalLoads if self.role == "first" else BodyState
+        if not isinstance(data, want):
+            raise TypeError(f"{self.name} ({self.role} participant) writes {want.__name__}, "
+                            f"got {type(data).__name__}")
+        if hasattr(self, "bodies"):
+            self._check_body(body)
+        arrays = {k: np.ascontiguousarray(v, dtype=float) for k, v in data.as_arrays().items()}
+        if hasattr(self, "bodies"):
+            for k, v in arrays.items():
+                if v.shape != self._out_shapes[body][k]:
+                    raise ValueError(f"{self.name}: {k} of body {body!r} has shape {v.shape}, "
+                                     f"expected {self._out_shapes[body][k]}")
+        for k, v in arrays.items():
+            if not np.isfinite(v).all():
+                raise CouplingError(f"{self.name}: non-finite {k} written for body {body!r} at "
+                                    f"t = {getattr(self, 't', 0.0):.6g} s; the solver has "
+                                    f"diverged")
+        self._out[body] = arrays
+
+    def record(self, path: str, values) -> None:
+        """Output for this window (kept only if the window converges), written by the broker."""
+        if path not in self._outputs:
+            raise KeyError(f"{self.name}: output {path!r} was not declared in initialize()")
+        a = np.asarray(values, dtype=float)
+        if a.shape != self._outputs[path]:
+            raise ValueError(f"{self.name}: output {path!r} has shape {a.shape}, declared "
+                             f"{self._outputs[path]}")
+        self._records[path] = a
+
+    def initialize(self, bodies: dict[str, int], outputs: dict[str, tuple] | None = None) -> None:
+        """Declare the interface, wait for every participant, exchange the initial data."""
+        self.bodies = {b: int(n) for b, n in bodies.items()}
+        for b in self.bodies:
+            check_name(b, "body name")
+        out_fields = LOAD_FIELDS if self.role == "first" else STATE_FIELDS
+        in_fields = STATE_FIELDS if self.role == "first" else LOAD_FIELDS
+        self._out_shapes = {b: {f: (n, c) for f, c in out_fields.items()} for b, n in
+                            self.bodies.items()}
+        self._in_shapes = {b: {f: (n, c) for f, c in in_fields.items()} for b, n in
+                           self.bodies.items()}
+        missing = [b for b in self.bodies if b not in self._out]
+        if missing and self.role == "second":
+            raise CouplingError(f"{self.name}: write() the initial state of bodies {missing} "
+                                f"before initialize()")
+        initial = self._out
+        self._out = {}
+        for b in initial:
+            self.write(b, self._wrap(initial[b], out_fields))
+        self._initial_out, self._out = self._out, {}
+        self._outputs = {k: tuple(int(x) for x in v) for k, v in (outputs or {}).items()}
+        iface = self._control(MsgType.INTERFACE, {"bodies": self.bodies,
+                                                  "outputs": {k: list(v) for k, v in
+                                                              self._outputs.items()}})
+        self._send(self._to_broker, iface)
+        start = self._wait_control((MsgType.START,), self.join_timeout, "the START signal")
+        if (start.meta or {}).get("error"):
+            raise CouplingError(start.meta["error"])
+        self._started = True
+        self._wait_for_peer_subscriber()
+        s = self.settings
+        self.t = 0.0
+        self.window = 0
+        self.iteration = 0
+        self._window_dt = None
+        self._fixed_window = s.window if s.window > 0 else None
+        self._write_ckpt = s.implicit
+        self._read_ckpt = False
+        self.not_converged_windows = 0
+        self.iterations_total = 0
+        # Initial data both ways: state S_0 for the first, loads F_0 for the second. The
+        # first participant may compute its initial loads from S_0 (write_initial after
+        # initialize); they are then sent with its first window.
+        self._initial_sent = False
+        if self.role == "second":
+            self._send_bodies(-1, 0, 0.0, 0.0, self._initial_out)
+            self._send(self._to_peer, self._data_msg(MsgType.CONVERGED, "", -1, 0, 0.0, 0.0))
+        elif len(self._initial_out) == len(self.bodies):
+            self._send_initial_loads()
+        self._in = self._receive_bodies(-1, 0)
+        self.initial_data = self._in
+        if self.role == "first":
+            self._receive_verdict(-1, 0)
+        else:
+            self._x = self._state_vector(self._initial_out)
+            if s.scheme != "parallel-explicit":
+                self._in = self._receive_bodies(0, 0)
+                self._window_dt = self._last_dt
+        self._clock = time.perf_counter()
+
+    def write_initial(self, body: str, data: NodalLoads) -> None:
+        """First participant: the loads at the start time, if computed after initialize()."""
+        if self.role != "first" or self._initial_sent:
+            raise CouplingError(f"{self.name}: write_initial() is for the first participant, "
+                                f"before its first advance()")
+        self._check_body(body)
+        self.write(body, data)
+        self._initial_out[body] = self._out.pop(body)
+
+    def _send_initial_loads(self) -> None:
+        missing = [b for b in self.bodies if b not in self._initial_out]
+        if missing:
+            raise CouplingError(f"{self.name}: no initial loads for bodies {missing}: write() "
+                                f"them before initialize() or write_initial() them before the "
+                                f"first advance()")
+        self._send_bodies(-1, 0, 0.0, 0.0, self._initial_out)
+        self._initial_sent = True
+
+    def _wait_for_peer_subscriber(self, timeout: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not self._to_peer.matching_status.matching:
+            self._check_abort()
+            if time.monotonic() > deadline:
+                raise CouplingError(f"{self.name}: no route to participant {self.peer!r} "
+                                    f"after {timeout:.0f} s")
+            time.sleep(0.01)
+
+    # ---------------------------------------------------------------- the loop verbs
+    def is_coupling_ongoing(self) -> bool:
+        return self.settings.end_time - self.t > 1e-12 * max(1.0, self.settings.end_time)
+
+    def requires_writing_checkpoint(self) -> bool:
+        r, self._write_ckpt = self._write_ckpt, False
+        return r
+
+    def requires_reading_checkpoint(self) -> bool:
+        r, self._read_ckpt = self._read_ckpt, False
+        return r
+
+    def max_window_size(self) -> float:
+        """Largest window the first participant may propose now (fixed window, end time)."""
+        remaining = self.settings.end_time - self.t
+        return min(self._fixed_window, remaining) if self._fixed_window else remaining
+
+    def window_size(self) -> float:
+        """The current window's size, for the second participant (set by the first)."""
+        if self.role == "first":
+            return self._window_dt if self.iteration > 0 else self.max_window_size()
+        if self.settings.scheme == "parallel-explicit":
+            return self.max_window_size()
+        return self._window_dt
+
+    def read(self, body: str) -> NodalLoads | BodyState:
+        self._check_body(body)
+        fields = STATE_FIELDS if self.role == "first" else LOAD_FIELDS
+        return self._wrap(self._in[body], fields)
+
+    def read_initial(self, body: str) -> NodalLoads | BodyState:
+        """The peer's initial data (loads or state at the start time)."""
+        self._check_body(body)
+        fields = STATE_FIELDS if self.role == "first" else LOAD_FIELDS
+        return self._wrap(self.initial_data[body], fields)
+
+    def advance(self, dt: float) -> None:
+        """Send this window's data, receive the peer's, move on (or repeat the window)."""
+        self._check_abort()
+        start = time.perf_counter()
+        compute = start - self._clock
+        dt = float(dt)
+        missing = [b for b in self.bodies if b not in self._out]
+        if missing:
+            raise CouplingError(f"{self.name}: no data written for bodies {missing} in window "
+                                f"{self.window}")
+        self._check_dt(dt)
+        k, i = self.window, self.iteration
+        residual, converged, limit_hit = 0.0, True, False
+        if self.role == "first":
+            if not self._initial_sent:
+                self._send_initial_loads()
+            self._send_bodies(k, i, self.t, dt)
+            self._in = self._receive_bodies(k, i)
+            converged, limit_hit, residual = self._receive_verdict(k, i)
+        else:
+            if self.settings.implicit:
+                converged, limit_hit, residual = self._measure_and_accelerate(k, i)
+                send = self._accelerated if not converged else self._out
+                self._send_bodies(k, i, self.t, dt, send)
+            else:
+                self._send_bodies(k, i, self.t, dt)
+            verdict = MsgType.CONVERGED if converged else MsgType.ITERATE
+            flags = FLAG_NOT_CONVERGED if limit_hit else 0
+            self._send(self._to_peer, self._data_msg(verdict, "", k, i, self.t, dt, flags=flags,
+                                                     meta={"residual": residual}))
+        self.iterations_total += 1
+        if converged:
+            self.t = self.settings.end_time if abs(self.t + dt - self.settings.end_time) <= \
+                1e-12 * max(1.0, self.settings.end_time) else self.t + dt
+            self.not_converged_windows += int(limit_hit)
+            self._report(k, i + 1, dt, residual, not limit_hit, compute,
+                         time.perf_counter() - start)
+            self.window += 1
+            self.iteration = 0
+            self._write_ckpt = self.settings.implicit
+            if self.role == "second":
+                self._x = self._state_vector(self._out)
+        else:
+            self.iteration += 1
+            self._read_ckpt = True
+        self._records = {}
+        if self.role == "second":
+            self._out = {}
+            if self.is_coupling_ongoing():
+                if self.settings.scheme == "parallel-explicit":
+                    self._in = self._receive_bodies(k, 0)
+                else:
+                    self._in = self._receive_bodies(self.window, self.iteration)
+                    self._window_dt = self._last_dt
+        else:
+            self._window_dt = dt
+            self._out = {}
+        self._clock = time.perf_counter()
+
+    def finalize(self) -> None:
+        """Tell the broker this participant is done, wait for its STOP, close the session."""
+        self._finished = True
+        try:
+            self._send(self._to_broker, self._control(MsgType.DONE, {
+                "windows": getattr(self, "window", 0),
+                "not_converged_windows": getattr(self, "not_converged_windows", 0)}))
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline and "broker" in self._members:
+                try:
+                    msg = self._ctl.get(timeout=_POLL)
+                except queue.Empty:
+                    continue
+                if msg.type in (MsgType.STOP, MsgType.ABORT):
+                    break
+        finally:
+            self.close()
+
+    def abort(self, reason: str) -> None:
+        """Tell everyone to stop because of a failure in this participant."""
+        self._finished = True
+        msg = self._control(MsgType.ABORT, {"reason": reason})
+        try:
+            self._send(self._to_broker, msg)
+            self._session.put(self.keys.broadcast, encode(msg))
+            time.sleep(0.05)  # let Zenoh flush before the session closes
+        except Exception:  # noqa: BLE001 - the session may already be gone
+            pass
+        self.close()
+
+    def close(self) -> None:
+        if self._session is None:
+            return
+        try:
+            self._token.undeclare()
+            self._session.close()
+        except Exception:  # noqa: BLE001
+            pass
+        self._session = None
+
+    # ---------------------------------------------------------------- internals
+    def _check_body(self, body: str) -> None:
+        if body not in self.bodies:
+            raise KeyError(f"{self.name}: unknown body {body!r}; the interface has "
+                           f"{sorted(self.bodies)}")
+
+    def _check_dt(self, dt: float) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise CouplingError(f"{self.name}: window size must be positive and finite, got {dt}")
+        expected = None
+        if self.role == "second" or self.iteration > 0:
+            expected = self.window_size()
+        elif self._fixed_window:
+            expected = self.max_window_size()
+        if expected is not None and abs(dt - expected) > 1e-12 * max(expected, 1e-300):
+            raise CouplingError(f"{self.name}: advance({dt!r}) but window {self.window} is "
+                                f"{expected!r} s long")
+        remaining = self.settings.end_time - self.t
+        if dt > remaining * (1 + 1e-12):
+            raise CouplingError(f"{self.name}: window of {dt} s overshoots the end time "
+                                f"({remaining} s left)")
+
+    @staticmethod
+    def _wrap(arrays: dict, fields: dict):
+        cls = NodalLoads if fields is LOAD_FIELDS else BodyState
+        return cls(**{f: arrays[f] for f in fields})
+
+    def _data_msg(self, mtype, body, k, i, t, dt, arrays=None, flags=0, meta=None) -> Message:
+        return Message(mtype, self.run_id, self.name, body, k, i, t, dt, flags, meta,
+                       arrays or {})
+
+    def _send_bodies(self, k, i, t, dt, data=None) -> None:
+        mtype = MsgType.LOADS if self.role == "first" else MsgType.STATE
+        data = data if data is not None else self._out
+        for body in self.bodies:
+            self._send(self._to_peer, self._data_msg(mtype, body, k, i, t, dt, data[body]))
+
+    def _receive(self, types, k, i, body=None, shapes=None) -> Message:
+        raw = self._wait(self._data, None, f"{types} from {self.peer!r}")
+        try:
+            msg = decode(raw)
+            return expect(msg, run_id=self.run_id, types=types, sender=self.peer, window=k,
+                          iteration=i, body=body, shapes=shapes)
+        except ProtocolError as e:
+            reason = f"{self.name} rejected a message: {e}"
+            self.abort(reason)
+            raise CouplingError(reason) from None
+
+    def _receive_bodies(self, k, i) -> dict[str, dict[str, np.ndarray]]:
+        mtype = MsgType.STATE if self.role == "first" else MsgType.LOADS
+        got = {}
+        for body in self.bodies:
+            msg = self._receive(mtype, k, i, body, self._in_shapes[body])
+            got[body] = {f: a.copy() for f, a in msg.arrays.items()}
+            self._last_dt = msg.dt
+        return got
+
+    def _receive_verdict(self, k, i) -> tuple[bool, bool, float]:
+        msg = self._receive((MsgType.CONVERGED, MsgType.ITERATE), k, i, body="", shapes={})
+        residual = float((msg.meta or {}).get("residual", 0.0))
+        return msg.type == MsgType.CONVERGED, bool(msg.flags & FLAG_NOT_CONVERGED), residual
+
+    # Implicit coupling, second participant: convergence and acceleration of the state.
+    def _state_vector(self, data) -> np.ndarray:
+        return np.concatenate([data[b][f].ravel() for b in self.bodies for f in STATE_FIELDS])
+
+    def _blocks(self):
+        blocks, pos = {f: [] for f in STATE_FIELDS}, 0
+        for b, n in self.bodies.items():
+            for f, c in STATE_FIELDS.items():
+                blocks[f].append(slice(pos, pos + n * c))
+                pos += n * c
+        return blocks
+
+    def _measure_and_accelerate(self, k, i) -> tuple[bool, bool, float]:
+        s = self.settings
+        x, hx = self._x, self._state_vector(self._out)
+        blocks = self._blocks()
+        worst = 0.0
+        converged = True
+        for f, sl in blocks.items():
+            r = np.concatenate([(hx - x)[b] for b in sl])
+            h = np.concatenate([hx[b] for b in sl])
+            rn, hn = np.linalg.norm(r), np.linalg.norm(h)
+            if rn > s.relative_tolerance * hn + s.absolute_tolerance:
+                converged = False
+            if hn > 0:
+                worst = max(worst, rn / hn)
+            elif rn > 0:
+                worst = max(worst, math.inf)
+        if i == 0:
+            scale = np.ones_like(hx)
+            for f, sl in blocks.items():
+                norm = np.linalg.norm(np.concatenate([hx[b] for b in sl]))
+                for b in sl:
+                    scale[b] = 1.0 / norm if norm > 0 else 1.0
+            if not hasattr(self, "_acc"):
+                self._acc = make_accelerator(s.acceleration, s.relaxation, s.iqn_reuse_windows)
+            self._acc.start_window(scale)
+        if converged or i + 1 >= s.max_iterations:
+            limit_hit = not converged
+            if limit_hit and s.on_max_iterations == "stop":
+                reason = (f"window {k} (t = {self.t:.6g} s) did not converge in "
+                          f"{s.max_iterations} iterations: relative residual {worst:.3e} > "
+                          f"tolerance {s.relative_tolerance:g}; raise coupling.max_iterations, "
+                          f"use a stronger acceleration or set on_max_iterations = \"warn\"")
+                self.abort(reason)
+                raise CouplingError(reason)
+            self._acc.end_window()
+            return True, limit_hit, worst
+        x_new = self._acc.next(x, hx)
+        # Unit quaternions stay unit after acceleration.
+        acc = {}
+        pos = 0
+        for b, n in self.bodies.items():
+            acc[b] = {}
+            for f, c in STATE_FIELDS.items():
+                a = x_new[pos:pos + n * c].reshape(n, c).copy()
+                if f == "orientation":
+                    a /= np.linalg.norm(a, axis=1, keepdims=True)
+                acc[b][f] = a
+                pos += n * c
+        self._accelerated = acc
+        self._x = self._state_vector(acc)
+        return False, False, worst
+
+    def _report(self, k, iterations, dt, residual, converged, compute, wait) -> None:
+        meta = {"window": k, "time": self.t, "dt": dt, "iterations": iterations,
+                "residual": residual, "converged": converged, "compute_s": compute,
+                "wait_s": wait}
+        msg = Message(MsgType.REPORT, self.run_id, self.name, "", k, iterations - 1, self.t, dt,
+                      0, meta, dict(self._records))
+        self._send(self._to_broker, msg)
+
+
