@@ -168,6 +168,8 @@ class FluidSolver:
         self.lost_boundary = 0
         self._dt_first = None
         self._forces_valid = False
+        self._binned = False    # cell list current for the present positions
+        self._diverged = None  # the FluidDivergence raised, if any: later calls re-raise it
         self._last = {"rho_min": float(rho[kind == 0].min()), "rho_max": float(rho[kind == 0].max()),
                       "v_max": float(np.sqrt((vel ** 2).sum(axis=1)).max())}
         self._setup_probes(s)
@@ -205,15 +207,13 @@ class FluidSolver:
             self._cstart, self._cellid, self._scratch, self._iscratch, self.dmin, self.dmax,
             self._icell, self._ng, self._lg, self._par, self._seg)
         if bad:
-            raise FluidDivergence("nonfinite", f"{bad} particles have non-finite positions",
-                                  self.time, self.steps)
+            self._fail("nonfinite", f"{bad} particles have non-finite positions")
         self.n = kept
         self.lost_fluid += fl_rm
         self.lost_boundary += bd_rm
         if self.lost_fluid > self._max_lost * self.n_initial_fluid:
-            raise FluidDivergence(
-                "lost", f"{self.lost_fluid} of {self.n_initial_fluid} fluid particles left the "
-                f"domain (limit {self._max_lost:.1%})", self.time, self.steps)
+            self._fail("lost", f"{self.lost_fluid} of {self.n_initial_fluid} fluid particles left the "
+                f"domain (limit {self._max_lost:.1%})")
 
     def _interact(self):
         self.k.interact(self.S, self.kind, self._cellid, self._cstart, self._ng, self._lg,
@@ -222,9 +222,20 @@ class FluidSolver:
             self.k.sps_update(self.tau, self.gv, self.S, self.kind, self.n,
                               self._par[sc.P_SMAG], self._par[sc.P_BLIN])
 
+    def _fail(self, reason, message):
+        self._diverged = FluidDivergence(reason, message, self.time, self.steps)
+        raise self._diverged
+
+    def _check_alive(self):
+        if self._diverged is not None:
+            raise FluidDivergence(self._diverged.reason, "solver already diverged: "
+                                  + str(self._diverged), self.time, self.steps)
+
     def _ensure_forces(self):
+        self._check_alive()
         if not self._forces_valid:
-            self._bin(with_s0=False)
+            if not self._binned:
+                self._bin(with_s0=False)
             self._interact()
             self._forces_valid = True
 
@@ -236,7 +247,7 @@ class FluidSolver:
         a2, vd = sc.dt_inputs(self.A, self.kind, self.n)
         h = self.h
         if not (math.isfinite(a2) and math.isfinite(vd)):
-            raise FluidDivergence("nonfinite", "non-finite accelerations", self.time, self.steps)
+            self._fail("nonfinite", "non-finite accelerations")
         dt_f = math.sqrt(h / math.sqrt(a2)) if a2 > 0 else math.inf
         dt_cv = h / (self.cs + h * vd)
         dt = self.cfl * min(dt_f, dt_cv)
@@ -245,9 +256,9 @@ class FluidSolver:
         if self._dt_first is None:
             self._dt_first = dt
         elif dt < self._dt_min_ratio * self._dt_first:
-            raise FluidDivergence("dt", f"stable time step {dt:.3g} s collapsed below "
+            self._fail("dt", f"stable time step {dt:.3g} s collapsed below "
                                   f"{self._dt_min_ratio:g} x the first one "
-                                  f"({self._dt_first:.3g} s)", self.time, self.steps)
+                                  f"({self._dt_first:.3g} s)")
         return dt
 
     def step(self, dt: float) -> None:
@@ -263,20 +274,24 @@ class FluidSolver:
         rmin, rmax, v2max, bad = k.corrector(self.S, self.S0, self.A, self.kind, self.n, dt,
                                              self.rho0)
         self._forces_valid = False
+        self._binned = False
         self.time += dt
         self.steps += 1
         vmax = math.sqrt(v2max)
         self._last = {"rho_min": rmin, "rho_max": rmax, "v_max": vmax}
         if bad:
-            raise FluidDivergence("nonfinite", f"{bad} particles have non-finite values",
-                                  self.time, self.steps)
+            self._fail("nonfinite", f"{bad} particles have non-finite values")
         if rmin < self._rho_lo or rmax > self._rho_hi:
-            raise FluidDivergence(
-                "density", f"fluid density {rmin:.1f}..{rmax:.1f} kg/m^3 outside "
-                f"[{self._rho_lo:.0f}, {self._rho_hi:.0f}]", self.time, self.steps)
+            self._fail("density", f"fluid density {rmin:.1f}..{rmax:.1f} kg/m^3 outside "
+                f"[{self._rho_lo:.0f}, {self._rho_hi:.0f}]")
         if vmax > self._v_max:
-            raise FluidDivergence("speed", f"fluid speed {vmax:.3g} m/s exceeds "
-                                  f"{self._v_max:.3g} m/s (mach_max x cs)", self.time, self.steps)
+            self._fail("speed", f"fluid speed {vmax:.3g} m/s exceeds "
+                                  f"{self._v_max:.3g} m/s (mach_max x cs)")
+        # bin now (the next step's first binning, not extra work): particles that left the
+        # domain are removed and counted before anyone reads this state, periodic positions
+        # are wrapped, and the cell list is ready for probes
+        self._bin(with_s0=False)
+        self._binned = True
 
     def run_until(self, t_end: float, max_steps: int | None = None) -> int:
         """Step with the stable dt until `time` reaches t_end (the last step is shortened).

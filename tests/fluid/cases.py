@@ -22,13 +22,17 @@ def dam_break_2d(a=0.25, res=20, coefsound=20.0, cfl=0.2, length=5.5, **extra):
     return sec
 
 
-def dam_break_3d(a=0.25, res=10, width=0.5, coefsound=20.0, cfl=0.2, length=5.5, **extra):
-    """The same column across a tank `width` a wide with side walls."""
+def dam_break_3d(a=0.25, res=10, width=1.2, coefsound=20.0, cfl=0.2, length=4.5, **extra):
+    """The same column in 3-D, `width` a across, periodic in y (no side walls), so the flow is
+    the 2-D one computed with the 3-D kernels and boundary: a like-for-like comparison."""
+    dp = a / res
     w = width * a
-    sec = dict(dimensions=3, dp=a / res, coefsound=coefsound, cfl=cfl,
+    sec = dict(dimensions=3, dp=dp, coefsound=coefsound, cfl=cfl,
                boxes=[dict(min=[0.0, 0.0, 0.0], max=[length * a, w, 2.5 * a], layers=3,
-                           open=["z+"])],
-               fills=[dict(min=[0.0, 0.0, 0.0], max=[a, w, 2 * a])])
+                           open=["y-", "y+", "z+"])],
+               fills=[dict(min=[0.0, 0.0, 0.0], max=[a, w, 2 * a])],
+               domain=dict(min=[-4 * dp, 0.0, -4 * dp], max=[length * a + 4 * dp, w, 3.5 * a],
+                           periodic=["y"]))
     sec.update(extra)
     return sec
 
