@@ -399,7 +399,7 @@ def local_mass_add(prop, scale, K):
 
 
 @njit(cache=True)
-def element_eval(xa, xb, Ra, Rb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
+def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
                  f_out, K_out, m33, GT, Bm, Ka, KB, Kloc, v12):
     """Generalized force of one element on its two nodes, global frame, 12 entries
     (force a, moment a, force b, moment b):
@@ -547,45 +547,15 @@ def element_eval(xa, xb, Ra, Rb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
     if not want_K:
         return
 
-    # ---- tangent, local basis ----
-    s_mat = cK + cC * betaR
+    # ---- tangent ----
+    # Configuration part (derivative with respect to the nodal translations and spins) and
+    # rate part (through the velocities and accelerations) are built apart because the
+    # configuration columns of the rotations are chained with d(spin)/d(increment) = Ts.
     TIa = m33[5]
     TIb = m33[6]
     tmp = m33[7]
     tinv_matrix(ta0, ta1, ta2, ca, TIa)
     tinv_matrix(tb0, tb1, tb2, cb, TIb)
-    for i in range(7):
-        for j in range(7):
-            Ka[i, j] = 0.0
-    Ka[0, 0] = s_mat * EA / l0
-    kaa = (gj, 4.0 * k2, 4.0 * k3)
-    kab = (-gj, 2.0 * k2, 2.0 * k3)
-    # Ka[theta, theta] = T^-T K_l T^-1 (K_l diagonal per block)
-    for i in range(3):
-        for j in range(3):
-            saa = 0.0
-            sab = 0.0
-            sba = 0.0
-            sbb = 0.0
-            for k in range(3):
-                saa += TIa[k, i] * kaa[k] * TIa[k, j]
-                sab += TIa[k, i] * kab[k] * TIb[k, j]
-                sba += TIb[k, i] * kab[k] * TIa[k, j]
-                sbb += TIb[k, i] * kaa[k] * TIb[k, j]
-            Ka[1 + i, 1 + j] = s_mat * saa
-            Ka[1 + i, 4 + j] = s_mat * sab
-            Ka[4 + i, 1 + j] = s_mat * sba
-            Ka[4 + i, 4 + j] = s_mat * sbb
-    if cK != 0.0:
-        Kh = m33[8]
-        kh_matrix(ta0, ta1, ta2, ma0, ma1, ma2, ca, dca, TIa, tmp, Kh)
-        for i in range(3):
-            for j in range(3):
-                Ka[1 + i, 1 + j] += cK * Kh[i, j]
-        kh_matrix(tb0, tb1, tb2, mb0, mb1, mb2, cb, dcb, TIb, tmp, Kh)
-        for i in range(3):
-            for j in range(3):
-                Ka[4 + i, 4 + j] += cK * Kh[i, j]
     # B = [r; Sel_a - G^T; Sel_b - G^T]
     for j in range(12):
         Bm[0, j] = 0.0
@@ -597,18 +567,18 @@ def element_eval(xa, xb, Ra, Rb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
     for i in range(3):
         Bm[1 + i, 3 + i] += 1.0
         Bm[4 + i, 9 + i] += 1.0
-    for i in range(7):
-        for j in range(12):
-            s = 0.0
-            for k in range(7):
-                s += Ka[i, k] * Bm[k, j]
-            KB[i, j] = s
-    for i in range(12):
-        for j in range(12):
-            s = 0.0
-            for k in range(7):
-                s += Bm[k, i] * KB[k, j]
-            Kloc[i, j] = s
+    material_ka(Ka, cK, EA / l0, gj, k2, k3, TIa, TIb)
+    if cK != 0.0:
+        Kh = m33[8]
+        kh_matrix(ta0, ta1, ta2, ma0, ma1, ma2, ca, dca, TIa, tmp, Kh)
+        for i in range(3):
+            for j in range(3):
+                Ka[1 + i, 1 + j] += cK * Kh[i, j]
+        kh_matrix(tb0, tb1, tb2, mb0, mb1, mb2, cb, dcb, TIb, tmp, Kh)
+        for i in range(3):
+            for j in range(3):
+                Ka[4 + i, 4 + j] += cK * Kh[i, j]
+    btkb(Bm, Ka, KB, Kloc)
     if cK != 0.0:
         # -Q G^T: the internal force rotates with the frame (Q = [S(n_1); ...; S(n_4)]).
         for blk in range(4):
@@ -674,22 +644,37 @@ def element_eval(xa, xb, Ra, Rb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
             Kloc[10, j] += cK * ms0 * 0.5 * deb1
             Kloc[1, j] += cK * ms2 * dinv
             Kloc[7, j] -= cK * ms2 * dinv
-    local_mass_add(prop, cM + cC * alphaR, Kloc)
-    # ---- rotate to global: K = E Kloc E^T, block by block ----
-    for bi in range(4):
-        for bj in range(4):
-            oi = 3 * bi
-            oj = 3 * bj
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for k in range(3):
-                        s += Kloc[oi + i, oj + k] * Rr[j, k]
-                    tmp[i, j] = s
-            for i in range(3):
-                for j in range(3):
-                    K_out[oi + i, oj + j] = Rr[i, 0] * tmp[0, j] + Rr[i, 1] * tmp[1, j] \
-                        + Rr[i, 2] * tmp[2, j]
+        # The inertia (and mass-proportional damping) force E M_l E^T a also turns with the
+        # frame: d(E f_m) = -E Q(f_m) G^T and E M_l d(E^T a) = E M_l A_bar G^T, with
+        # A_bar = [S(a_1); ...; S(a_4)] of the local accelerations.
+        for blk in range(4):
+            o = 3 * blk
+            n0 = fm[o]
+            n1 = fm[o + 1]
+            n2 = fm[o + 2]
+            for j in range(12):
+                Kloc[o, j] -= cK * (-n2 * GT[1, j] + n1 * GT[2, j])
+                Kloc[o + 1, j] -= cK * (n2 * GT[0, j] - n0 * GT[2, j])
+                Kloc[o + 2, j] -= cK * (-n1 * GT[0, j] + n0 * GT[1, j])
+        sa = v12[8]
+        msa = v12[9]
+        for j in range(12):
+            # sa = A_bar G^T[:, j], i.e. a_blk x g_j per block
+            g0j = GT[0, j]
+            g1j = GT[1, j]
+            g2j = GT[2, j]
+            for blk in range(4):
+                o = 3 * blk
+                a0 = al[o]
+                a1 = al[o + 1]
+                a2 = al[o + 2]
+                sa[o] = a1 * g2j - a2 * g1j
+                sa[o + 1] = a2 * g0j - a0 * g2j
+                sa[o + 2] = a0 * g1j - a1 * g0j
+            local_mass_times(prop, sa, msa)
+            for i in range(12):
+                Kloc[i, j] += cK * msa[i]
+    rotate_to_global(Kloc, Rr, K_out, tmp, False)
     if cK != 0.0:
         # Stiffness of the line-load end moments, which follow the chord:
         # d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T) / ln.
@@ -708,6 +693,121 @@ def element_eval(xa, xb, Ra, Rb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
                 K_out[3 + i, 6 + j] += a
                 K_out[9 + i, j] += a
                 K_out[9 + i, 6 + j] -= a
+    if cK != 0.0:
+        scale_rotation_columns(K_out, Tsa, 3, tmp)
+        scale_rotation_columns(K_out, Tsb, 9, tmp)
+    # Rate part: stiffness-proportional damping on the deformation rates, mass.
+    rate = cC * betaR
+    if rate != 0.0:
+        material_ka(Ka, rate, EA / l0, gj, k2, k3, TIa, TIb)
+        btkb(Bm, Ka, KB, Kloc)
+    else:
+        for i in range(12):
+            for j in range(12):
+                Kloc[i, j] = 0.0
+    local_mass_add(prop, cM + cC * alphaR, Kloc)
+    rotate_to_global(Kloc, Rr, K_out, tmp, True)
+
+
+@njit(cache=True)
+def material_ka(Ka, scale, ea_l, gj, k2, k3, TIa, TIb):
+    """Ka = scale * B_a^T K_l B_a with B_a = diag(1, T_s^-1(theta_a), T_s^-1(theta_b))."""
+    for i in range(7):
+        for j in range(7):
+            Ka[i, j] = 0.0
+    Ka[0, 0] = scale * ea_l
+    kaa = (gj, 4.0 * k2, 4.0 * k3)
+    kab = (-gj, 2.0 * k2, 2.0 * k3)
+    for i in range(3):
+        for j in range(3):
+            saa = 0.0
+            sab = 0.0
+            sba = 0.0
+            sbb = 0.0
+            for k in range(3):
+                saa += TIa[k, i] * kaa[k] * TIa[k, j]
+                sab += TIa[k, i] * kab[k] * TIb[k, j]
+                sba += TIb[k, i] * kab[k] * TIa[k, j]
+                sbb += TIb[k, i] * kaa[k] * TIb[k, j]
+            Ka[1 + i, 1 + j] = scale * saa
+            Ka[1 + i, 4 + j] = scale * sab
+            Ka[4 + i, 1 + j] = scale * sba
+            Ka[4 + i, 4 + j] = scale * sbb
+
+
+@njit(cache=True)
+def btkb(Bm, Ka, KB, Kloc):
+    """Kloc = B^T Ka B (B is 7 x 12)."""
+    for i in range(7):
+        for j in range(12):
+            s = 0.0
+            for k in range(7):
+                s += Ka[i, k] * Bm[k, j]
+            KB[i, j] = s
+    for i in range(12):
+        for j in range(12):
+            s = 0.0
+            for k in range(7):
+                s += Bm[k, i] * KB[k, j]
+            Kloc[i, j] = s
+
+
+@njit(cache=True)
+def rotate_to_global(Kloc, Rr, K_out, tmp, add):
+    """K_out (+)= E Kloc E^T with E = diag(Rr, Rr, Rr, Rr), block by block."""
+    for bi in range(4):
+        for bj in range(4):
+            oi = 3 * bi
+            oj = 3 * bj
+            for i in range(3):
+                for j in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += Kloc[oi + i, oj + k] * Rr[j, k]
+                    tmp[i, j] = s
+            for i in range(3):
+                for j in range(3):
+                    v = Rr[i, 0] * tmp[0, j] + Rr[i, 1] * tmp[1, j] + Rr[i, 2] * tmp[2, j]
+                    if add:
+                        K_out[oi + i, oj + j] += v
+                    else:
+                        K_out[oi + i, oj + j] = v
+
+
+@njit(cache=True)
+def scale_rotation_columns(K_out, Ts, col, tmp):
+    """K_out[:, col:col+3] = K_out[:, col:col+3] @ Ts."""
+    for i in range(12):
+        a0 = K_out[i, col]
+        a1 = K_out[i, col + 1]
+        a2 = K_out[i, col + 2]
+        for j in range(3):
+            K_out[i, col + j] = a0 * Ts[0, j] + a1 * Ts[1, j] + a2 * Ts[2, j]
+
+
+@njit(cache=True)
+def spin_tangent(t0, t1, t2, out):
+    """T_s(theta) = I + (1 - cos t)/t^2 S(theta) + (t - sin t)/t^3 S(theta)^2: the spin of
+    exp(theta) per unit change of theta (spatial form)."""
+    tt = t0 * t0 + t1 * t1 + t2 * t2
+    if tt < 1e-4:
+        a = 0.5 - tt / 24.0 + tt * tt / 720.0
+        b = 1.0 / 6.0 - tt / 120.0 + tt * tt / 5040.0
+    else:
+        t = math.sqrt(tt)
+        a = (1.0 - math.cos(t)) / tt
+        b = (t - math.sin(t)) / (tt * t)
+    th = (t0, t1, t2)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = b * th[i] * th[j]
+        out[i, i] += 1.0 - b * tt
+    out[0, 1] -= a * t2
+    out[0, 2] += a * t1
+    out[1, 0] += a * t2
+    out[1, 2] -= a * t0
+    out[2, 0] -= a * t1
+    out[2, 1] += a * t0
 
 
 @njit(cache=True)
@@ -846,6 +946,15 @@ def make_scratch():
 
 
 @njit(cache=True)
+def identity_blocks(n):
+    Ts = np.zeros((n, 3, 3))
+    for i in range(n):
+        for k in range(3):
+            Ts[i, k, k] = 1.0
+    return Ts
+
+
+@njit(cache=True)
 def node_rotations(state, Rn, n):
     for i in range(n):
         quat_to_matrix(state[i, S_Q], state[i, S_Q + 1], state[i, S_Q + 2], state[i, S_Q + 3],
@@ -854,7 +963,7 @@ def node_rotations(state, Rn, n):
 
 @njit(cache=True)
 def assemble(state, vel_col, acc_col, fixed, loads, load_scale, eprop, eframe, eqline,
-             line_scale, cM, cC, cK, want_K, Rn, resid, D, U, L, n, ne, scratch):
+             line_scale, cM, cC, cK, want_K, Rn, Ts, resid, D, U, L, n, ne, scratch):
     """Residual (element forces - nodal loads) of one body and, if want_K, its iteration
     matrix as blocks. Rows and columns of fixed DOFs become identity with zero residual.
     vel_col / acc_col: first column of the velocity / acceleration in `state` (6 each)."""
@@ -880,7 +989,8 @@ def assemble(state, vel_col, acc_col, fixed, loads, load_scale, eprop, eframe, e
             acc12[6 + k] = state[b, acc_col + k]
         for k in range(3):
             q3[k] = line_scale * eqline[e, k]
-        element_eval(state[a, S_X:S_X + 3], state[b, S_X:S_X + 3], Rn[a], Rn[b], eframe[e],
+        element_eval(state[a, S_X:S_X + 3], state[b, S_X:S_X + 3], Rn[a], Rn[b], Ts[a], Ts[b],
+                     eframe[e],
                      eprop[e], q3, vel12, acc12, cM, cC, cK, want_K, f12, K12,
                      m33, GT, Bm, Ka, KB, Kloc, v12)
         for k in range(6):
@@ -988,7 +1098,7 @@ def initial_acceleration(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L
         for k in range(6):
             state[i, S_VD + k] = 0.0
     assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
-             1.0, 0.0, 0.0, True, Rn, resid, D, U, L, n, ne, scratch)
+             1.0, 0.0, 0.0, True, Rn, identity_blocks(n), resid, D, U, L, n, ne, scratch)
     if not blocktri_factor(D, U, L, piv, n):
         return False
     blocktri_solve(D, U, L, piv, n, resid)
@@ -1001,70 +1111,91 @@ def initial_acceleration(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L
 
 
 @njit(cache=True)
-def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L, piv, work,
+def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L, piv, work,
                     n, ne, h, am, af, beta, gamma, tol, length, maxit, full_newton, refresh,
                     scratch, out):
     """One implicit substep of one body. out: [status, iterations, residual, correction,
     factorisations]; status 0 = converged. `refresh` False reuses the factorised matrix of
-    the previous substep (modified Newton), refreshed again when convergence slows."""
+    the previous substep (modified Newton); it is refreshed when convergence slows, and a
+    correction that grows under a stale matrix is undone and redone with a fresh one.
+
+    Predictor: constant velocity, dq = h v_n. Extrapolating the acceleration is better for
+    smooth motion in theory, but a load step or a release puts high-frequency content into a
+    stiff chain whose accelerations flip sign every step; measured, the acceleration
+    predictor then needs more iterations and fails at large steps where this one converges.
+    If modified Newton fails, the substep is redone once with full Newton."""
     for i in range(n):
         for k in range(3):
             work[i, W_X + k] = state[i, S_X + k]
         for k in range(4):
             work[i, W_Q + k] = state[i, S_Q + k]
         for k in range(6):
-            vn = state[i, S_V + k]
-            an = state[i, S_A + k]
-            vdn = state[i, S_VD + k]
-            work[i, W_V + k] = vn
-            work[i, W_A + k] = an
-            work[i, W_VD + k] = vdn
-            # predictor: vd_n+1 = vd_n
-            a1 = (vdn - am * an) / (1.0 - am)
-            work[i, W_DQ + k] = 0.0 if fixed[i, k] > 0.5 else \
-                h * vn + h * h * ((0.5 - beta) * an + beta * a1)
+            work[i, W_V + k] = state[i, S_V + k]
+            work[i, W_A + k] = state[i, S_A + k]
+            work[i, W_VD + k] = state[i, S_VD + k]
     cM = (1.0 - am) / ((1.0 - af) * beta * h * h)
     cC = gamma / (beta * h)
     resid = work[:, W_R:W_R + 6]
-    corr_prev = 0.0
     factors = 0
+    total = 0
     out[0] = 1.0
-    for it in range(maxit):
-        set_configuration(state, work, Rn, n)
-        set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
-        assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
-                 cM, cC, 1.0, refresh, Rn, resid, D, U, L, n, ne, scratch)
-        rnorm = max_abs(resid, n)
-        out[1] = it + 1
-        out[2] = rnorm
-        if not (rnorm < 1e300):
-            out[0] = 3.0
-            out[4] = factors
-            return
-        if refresh:
-            factors += 1
-            if not blocktri_factor(D, U, L, piv, n):
-                out[0] = 2.0
-                out[4] = factors
-                return
-            refresh = False
-        blocktri_solve(D, U, L, piv, n, resid)
+    for attempt in range(2):
         for i in range(n):
             for k in range(6):
-                work[i, W_DQ + k] -= resid[i, k]
-        corr = correction_size(resid, n, length)
-        out[3] = corr
-        if not (corr < 1e300):
-            out[0] = 3.0
-            break
-        if corr <= tol:
+                work[i, W_DQ + k] = 0.0 if fixed[i, k] > 0.5 else h * work[i, W_V + k]
+        if attempt == 1:
+            refresh = True
+            full_newton = True
+        corr_prev = 0.0
+        fresh = False
+        status = 1.0
+        for it in range(maxit):
             set_configuration(state, work, Rn, n)
             set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
-            out[0] = 0.0
+            if refresh:
+                for i in range(n):
+                    spin_tangent(work[i, W_DQ + 3], work[i, W_DQ + 4], work[i, W_DQ + 5],
+                                 Ts[i])
+            assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
+                     cM, cC, 1.0, refresh, Rn, Ts, resid, D, U, L, n, ne, scratch)
+            total += 1
+            rnorm = max_abs(resid, n)
+            out[2] = rnorm
+            if not (rnorm < 1e300):
+                status = 3.0
+                break
+            fresh = refresh
+            if refresh:
+                factors += 1
+                if not blocktri_factor(D, U, L, piv, n):
+                    status = 2.0
+                    break
+                refresh = False
+            blocktri_solve(D, U, L, piv, n, resid)
+            corr = correction_size(resid, n, length)
+            out[3] = corr
+            if not (corr < 1e300):
+                status = 3.0
+                break
+            if it >= 1 and not fresh and corr > corr_prev:
+                # Diverging under a stale matrix: keep the last iterate, refactorise there.
+                refresh = True
+                continue
+            for i in range(n):
+                for k in range(6):
+                    work[i, W_DQ + k] -= resid[i, k]
+            if corr <= tol:
+                set_configuration(state, work, Rn, n)
+                set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
+                status = 0.0
+                break
+            if full_newton or (it >= 1 and corr > REFRESH_CONTRACTION * corr_prev):
+                refresh = True
+            corr_prev = corr
+        if status == 0.0 or status == 2.0 or full_newton:
             break
-        if full_newton or (it >= 1 and corr > REFRESH_CONTRACTION * corr_prev):
-            refresh = True
-        corr_prev = corr
+    out[0] = status
+    out[1] = total
     out[4] = factors
 
 
@@ -1075,6 +1206,7 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
     the first body that failed (its stats row says how), or -1."""
     scratch = make_scratch()
     out = np.zeros(5)
+    Ts_all = np.empty((Rn.shape[0], 3, 3))
     for b in range(body_int.shape[0]):
         s = body_int[b, B_NODE0]
         n = body_int[b, B_NODES]
@@ -1100,6 +1232,7 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
         pv = piv[s:s + n]
         wk = work[s:s + n]
         rn = Rn[s:s + n]
+        ts = Ts_all[s:s + n]
         for k in range(STAT_COLUMNS):
             stats[b, k] = 0.0
         if initialized[b] == 0:
@@ -1111,7 +1244,7 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
             initialized[b] = 1
         h = dt / nsub[b]
         for k in range(nsub[b]):
-            dynamic_substep(st, fx, ld, ep, ef, eq, rn, D, U, L, pv, wk, n, ne, h, am, af,
+            dynamic_substep(st, fx, ld, ep, ef, eq, rn, ts, D, U, L, pv, wk, n, ne, h, am, af,
                             beta, gamma, tol, length, maxit, full, k == 0, scratch, out)
             stats[b, ST_ITERATIONS] += out[1]
             stats[b, ST_MAX_ITER] = max(stats[b, ST_MAX_ITER], out[1])
@@ -1138,6 +1271,7 @@ def static_newton(state, fixed, loads, load_scale, eprop, eframe, eqline, line_s
             work[i, W_VEL0 + k] = 0.0
     resid = work[:, W_R:W_R + 6]
     zeros = np.zeros((n, STATE_COLUMNS))
+    Ts = identity_blocks(n)  # rotations are updated by spins here, so d(spin) = d(unknown)
     out[0] = 1.0
     out[4] = 0.0
     for it in range(maxit):
@@ -1146,7 +1280,7 @@ def static_newton(state, fixed, loads, load_scale, eprop, eframe, eqline, line_s
             for k in range(7):
                 zeros[i, k] = state[i, k]
         assemble(zeros, S_V, S_VD, fixed, loads, load_scale, eprop, eframe, eqline, line_scale,
-                 0.0, 0.0, 1.0, True, Rn, resid, D, U, L, n, ne, scratch)
+                 0.0, 0.0, 1.0, True, Rn, Ts, resid, D, U, L, n, ne, scratch)
         rnorm = max_abs(resid, n)
         out[1] = it + 1
         out[2] = rnorm
@@ -1187,7 +1321,7 @@ def assemble_matrix(state, fixed, loads, eprop, eframe, eqline, cM, cC, cK, Rn, 
     scratch = make_scratch()
     node_rotations(state, Rn, n)
     assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0, cM, cC, cK, True,
-             Rn, resid, D, U, L, n, ne, scratch)
+             Rn, identity_blocks(n), resid, D, U, L, n, ne, scratch)
 
 
 @njit(cache=True)
