@@ -12,8 +12,8 @@ Layout (one row per particle, always three coordinates; 2-D runs in the x-z plan
   S0 [n, 7]  x y z vx vy vz rho at the start of the step (symplectic)
   A  [n, 5]  ax ay az drho/dt viscdt
 Particles are re-sorted by cell before every interaction, so a cell's particles are
-contiguous and a row of three cells along x is one contiguous range (9 ranges per particle
-in 3-D, 3 in 2-D). The pair loop is a gather: each particle sums its own neighbours, so the
+contiguous and a row of three cells along x is one contiguous range (25 ranges per particle
+in 3-D, 5 in 2-D, see REACH). The pair loop is a gather: each particle sums its own neighbours, so the
 parallel loop writes only its own rows (no races, no atomics).
 """
 from __future__ import annotations
@@ -37,6 +37,16 @@ BOUND = 1   # fixed dynamic boundary particle (DBC)
 P_H, P_INV_H, P_FOUR_H2, P_CGRAD, P_ETA2, P_MASS, P_RHO0, P_B, P_ALPHA_H_CS, P_FOUR_NU, \
     P_KH_CS, P_HYD, P_BFAC, P_SMAG, P_BLIN, P_GX, P_GY, P_GZ, P_WALPHA = range(19)
 N_PAR = 19
+
+# Cells are 2h/REACH wide and a particle scans REACH cells each way: with REACH = 2 the scanned
+# volume is (5h)^3 instead of (6h)^3 for 2h cells, so 27 % instead of 15 % of the candidates
+# are neighbours (the probe of this machine found the distance test dominating).
+REACH = 2
+NRANGE = (2 * REACH + 1) ** 3
+
+# LLVM may fuse multiply-adds and use reciprocals in the pair loop; no 'nnan'/'ninf', so
+# non-finite values still propagate to the divergence checks
+FASTMATH = {"contract", "arcp", "nsz", "reassoc"}
 
 # load-balance weights: a boundary particle sums only continuity from fluid neighbours
 W_FLUID, W_BOUND = 1.0, 0.35
@@ -85,7 +95,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
     SPS = visc == VISC_LAMINAR_SPS
     PX, PY, PZ = bool(px), bool(py), bool(pz)
 
-    @nb.njit(cache=True, parallel=parallel, nogil=True)
+    @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH)
     def interact(S, kind, cellid, cstart, ng, lg, par, seg, A, tau, gv):
         nx = ng[0]
         ny = ng[1]
@@ -95,7 +105,6 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
         lz = lg[2]
         inv_h = par[P_INV_H]
         four_h2 = par[P_FOUR_H2]
-        tiny = 1e-12 * four_h2
         c_grad = par[P_CGRAD]
         eta2 = par[P_ETA2]
         m = par[P_MASS]
@@ -110,18 +119,18 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
         nseg = seg.shape[0] - 1
         for t in nb.prange(nseg):
             # per-thread scratch: candidate ranges and their periodic image shifts
-            rs = np.empty(27, np.int64)
-            re = np.empty(27, np.int64)
-            sxa = np.zeros(27)
-            sya = np.zeros(27)
-            sza = np.zeros(27)
+            rs = np.empty(NRANGE, np.int64)
+            re = np.empty(NRANGE, np.int64)
+            sxa = np.zeros(NRANGE)
+            sya = np.zeros(NRANGE)
+            sza = np.zeros(NRANGE)
             for a in range(seg[t], seg[t + 1]):
                 c = cellid[a]
                 cx = c % nx
                 cy = (c // nx) % ny
                 cz = c // (nx * ny)
                 nr = 0
-                for dz in range(-1, 2):
+                for dz in range(-REACH, REACH + 1):
                     iz = cz + dz
                     shz = 0.0
                     if PZ:
@@ -133,7 +142,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
                             shz = -lz
                     elif iz < 0 or iz >= nz:
                         continue
-                    for dy in range(-1, 2):
+                    for dy in range(-REACH, REACH + 1):
                         if TWO_D and dy != 0:
                             continue
                         iy = cy + dy
@@ -149,7 +158,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
                             continue
                         row = (iz * ny + iy) * nx
                         if PX:
-                            for dx in range(-1, 2):
+                            for dx in range(-REACH, REACH + 1):
                                 ix = cx + dx
                                 shx = 0.0
                                 if ix < 0:
@@ -165,8 +174,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
                                 sza[nr] = shz
                                 nr += 1
                         else:
-                            x0 = cx - 1 if cx > 0 else 0
-                            x1 = cx + 1 if cx < nx - 1 else nx - 1
+                            x0 = cx - REACH if cx > REACH else 0
+                            x1 = cx + REACH if cx < nx - 1 - REACH else nx - 1
                             rs[nr] = cstart[row + x0]
                             re[nr] = cstart[row + x1 + 1]
                             sya[nr] = shy
@@ -214,8 +223,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
                             if PZ:
                                 ddz += shz
                             r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                            if r2 >= four_h2 or r2 < tiny:
-                                continue
+                            if r2 >= four_h2:
+                                continue  # (a itself passes: all its terms carry r_ab, so 0)
                             fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
                             frx = fac * ddx
                             fry = fac * ddy
@@ -305,7 +314,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
                             if PZ:
                                 ddz += shz
                             r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                            if r2 >= four_h2 or r2 < tiny:
+                            if r2 >= four_h2:
                                 continue
                             fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
                             dvx = vxa - S[b, 3]
@@ -561,7 +570,7 @@ def interpolate(points, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, ou
         svy = 0.0
         svz = 0.0
         if inside:
-            for dz in range(-1, 2):
+            for dz in range(-REACH, REACH + 1):
                 iz = ic[2] + dz
                 shz = 0.0
                 if iz < 0 or iz >= nz:
@@ -569,15 +578,15 @@ def interpolate(points, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, ou
                         continue
                     shz = lg[2] if iz < 0 else -lg[2]
                     iz = iz % nz
-                for dy in range(-1, 2):
+                for dy in range(-REACH, REACH + 1):
                     iy = ic[1] + dy
                     shy = 0.0
                     if iy < 0 or iy >= ny:
-                        if not per[1] or ny < 3:
+                        if not per[1]:
                             continue
                         shy = lg[1] if iy < 0 else -lg[1]
                         iy = iy % ny
-                    for dx in range(-1, 2):
+                    for dx in range(-REACH, REACH + 1):
                         ix = ic[0] + dx
                         shx = 0.0
                         if ix < 0 or ix >= nx:

@@ -89,7 +89,8 @@ class FluidSolver:
                               "were not created")
         pos, vel, rho, kind = pos[inside], geo.vel[inside], geo.rho[inside], geo.kind[inside]
 
-        # ---- grid: cells of at least 2h (exactly L/n on periodic axes)
+        # ---- grid: cells of at least 2h/REACH (exactly L/n on periodic axes)
+        cmin = 2 * h / sc.REACH
         ng = np.ones(3, np.int64)
         csize = np.empty(3)
         length = dmax - dmin
@@ -98,14 +99,16 @@ class FluidSolver:
                 ng[k], csize[k] = 1, length[k]
                 continue
             if periodic[k]:
-                ng[k] = int(length[k] // (2 * h))
-                if ng[k] < 3:
+                ng[k] = int(length[k] // cmin)
+                if ng[k] < 2 * sc.REACH + 1:
+                    lmin = (2 * sc.REACH + 1) * cmin
                     raise ValueError(f"periodic axis {'xyz'[k]}: the domain length "
-                                     f"{length[k]:g} m must be at least 6 h = {6 * h:g} m")
+                                     f"{length[k]:g} m must be at least {lmin:g} m "
+                                     f"({2 * sc.REACH + 1} cells of {cmin:g} m)")
                 csize[k] = length[k] / ng[k]
             else:
-                ng[k] = max(1, int(math.ceil(length[k] / (2 * h))))
-                csize[k] = 2 * h
+                ng[k] = max(1, int(math.ceil(length[k] / cmin)))
+                csize[k] = cmin
         self._ng, self._lg, self._icell = ng, length.copy(), 1.0 / csize
         ncells = int(ng.prod())
         if ncells > 2 ** 31:
