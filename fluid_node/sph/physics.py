@@ -64,7 +64,7 @@ def continuity(m_b, vdotgw, rho_a, rho_b):
 def diffusion_molteni(kh_cs, m_b, rho_a, rho_b, rdotgw, r2_eta2):
     """Molteni & Colagrossi (2009) delta-SPH: -2 delta h cs (rho_a/rho_b - 1) m_b r.gradW/(r^2+eta^2)
     (DualSPHysics' DDT form); kh_cs = 2 delta h cs."""
-    return kh_cs * (rho_a / rho_b - 1.0) * rdotgw * m_b / r2_eta2
+    return kh_cs * (rho_a - rho_b) * rdotgw * m_b / (rho_b * r2_eta2)  # one division
 
 
 @nb.njit(cache=True, inline="always")
