@@ -126,7 +126,9 @@ def normalise(section: dict, origin: str = "fluid section", where: str = "fluid"
     Returns a new dict (the input is not modified). Errors are CaseError naming the key.
     """
     from protocol.schema import validate
-    s = validate(FLUID_SECTION, section, where, origin)
+    # accept a section that was validated already (the broker's copy): validation fills
+    # absent optional keys with None defaults, which a second validation would reject
+    s = validate(FLUID_SECTION, _without_derived(section), where, origin)
     d = s["dimensions"]
     p = f"{where}." if where else ""
 
@@ -178,3 +180,13 @@ def normalise(section: dict, origin: str = "fluid section", where: str = "fluid"
         raise CaseError(f"{origin}: {p}h_swl: without gravity give the speed-of-sound scale "
                         f"as h_swl (cs = coefsound * sqrt(9.81 * h_swl))")
     return s
+
+
+def _without_derived(value):
+    """Drop None values (unset optional keys) and keys normalise() itself adds."""
+    if isinstance(value, dict):
+        return {k: _without_derived(v) for k, v in value.items()
+                if v is not None and k != "periodic_index"}
+    if isinstance(value, list):
+        return [_without_derived(v) for v in value]
+    return value

@@ -1,0 +1,44 @@
+"""The parallel (prange) kernels give bit-identical results to the serial ones: the gather
+formulation has no races and each particle sums its neighbours in the same order whatever
+thread runs it."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from fluid_node.sph import FluidSolver
+
+from .cases import dam_break_2d
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = """
+import json, sys, numpy as np
+sys.path.insert(0, {root!r})
+from fluid_node.sph import FluidSolver
+from tests.fluid.cases import dam_break_2d
+s = FluidSolver(dam_break_2d(res=10, threads={threads}))
+assert s.features.parallel == ({threads} > 1)
+for _ in range(60):
+    s.step(s.stable_dt())
+print(json.dumps({{"x": s.fluid_positions().tolist(), "rho": s.fluid_density().tolist(),
+                  "t": s.time}}))
+"""
+
+
+def run(threads):
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(max(threads, 2)))
+    r = subprocess.run([sys.executable, "-c", SCRIPT.format(root=str(ROOT), threads=threads)],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_two_threads_bit_identical_to_serial():
+    serial, parallel = run(1), run(2)
+    # exact equality, not a tolerance: any race or order dependence would show here
+    assert serial["t"] == parallel["t"]
+    assert np.array_equal(serial["x"], parallel["x"])
+    assert np.array_equal(serial["rho"], parallel["rho"])
