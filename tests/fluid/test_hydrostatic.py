@@ -16,7 +16,8 @@ def tank_run():
                boxes=[dict(min=[0, 0], max=[0.5, 0.7], layers=3, open=["z+"])],
                fills=[dict(min=[0, 0], max=[0.5, H])],
                probes={**{f"p{d}": dict(kind="pressure", point=[0.25, H - d]) for d in DEPTHS},
-                       "eta": dict(kind="elevation", point=[0.25])})
+                       "eta": dict(kind="elevation", point=[0.25]),
+                       "v": dict(kind="velocity", point=[0.25, 0.5 * H])})
     s = FluidSolver(sec)
     samples, ke, vmax, t = [], [], [], []
     while s.time < 1.5:
@@ -42,6 +43,19 @@ def test_pressure_profile_within_2_percent(tank_run):
     # the free surface stays where it was filled (within a quarter of a particle spacing)
     eta = np.mean([float(x["eta"]) for x in late])
     assert abs(eta - H) < 0.25 * DP
+
+
+def test_probe_layout_and_velocity_probe(tank_run):
+    s, samples, _, _, t = tank_run
+    layout = s.probe_layout()
+    assert layout["v"] == (2,) and layout["eta"] == () and layout[f"p{DEPTHS[0]}"] == ()
+    for x in samples:
+        assert {k: np.shape(v) for k, v in x.items()} == layout
+    # sampled at the case's 100 Hz from t = 0 (one sample per 0.01 s, first at the first step)
+    assert abs(len(samples) - 1.5 * 100) <= 2
+    # the probe sees the tank at rest (same 1 % of sqrt(g H) bound as below)
+    late = np.array([x["v"] for x, tt in zip(samples, t) if tt >= 0.5])
+    assert np.abs(late).max() < 0.01 * np.sqrt(9.81 * H)
 
 
 def test_no_spurious_growing_motion(tank_run):
