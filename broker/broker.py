@@ -102,9 +102,18 @@ class Broker:
             state, cause = "interrupted", "interrupted by the user"
             self._abort_all("the run was interrupted (Ctrl-C)")
             return EXIT_INTERRUPTED
+        except Exception as e:  # noqa: BLE001 - a broker bug must still stop everyone
+            import traceback
+            traceback.print_exc()
+            cause = f"the broker failed: {type(e).__name__}: {e}"
+            self._abort_all(cause)
+            return EXIT_FAILED
         finally:
             status = state if not cause else f"{state}: {cause}"
-            self.writer.close(status)
+            try:
+                self.writer.close(status)
+            except Exception as e:  # noqa: BLE001
+                print(f"cosim: warning: closing results.h5 failed: {e}", file=sys.stderr)
             (self.out_dir / "status.json").write_text(json.dumps(
                 {"state": state, "cause": cause, "windows": self.windows_done,
                  "wall_s": round(time.monotonic() - self.started, 3)}) + "\n")
@@ -218,9 +227,10 @@ class Broker:
         elif msg.type == MsgType.INTERFACE:
             m.interface = msg.meta
         elif msg.type == MsgType.REPORT:
-            m.windows += 1
-            m.last_time = msg.meta["time"]
-            self.writer.window(m.name, msg.meta, msg.arrays, time.monotonic() - self.started)
+            windows = msg.meta["windows"]
+            m.windows += len(windows)
+            m.last_time = windows[-1]["time"]
+            self.writer.windows(m.name, windows, msg.arrays, time.monotonic() - self.started)
             if m.name == self.case["coupling"]["participants"][0]:
                 self.windows_done = m.windows
         elif msg.type == MsgType.DONE:

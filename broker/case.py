@@ -69,8 +69,9 @@ NETWORK = Table({
 })
 
 OUTPUT = Table({
-    "flush_interval": optional(float, 0.0, "seconds between HDF5 flushes; 0 flushes after "
-                               "every window", unit="s", check=non_negative,
+    "flush_interval": optional(float, 0.5, "seconds between HDF5 flushes (a killed broker "
+                               "loses at most this much); 0 flushes after every window",
+                               unit="s", check=non_negative,
                                expect="zero or positive"),
     "progress_interval": optional(float, 1.0, "seconds between progress lines", unit="s",
                                   check=positive, expect="positive"),

@@ -15,7 +15,8 @@ Why one writer: HDF5 allows one writer per file, and the broker outlives a crash
 so it keeps everything it has received. The file is in SWMR mode (all datasets created
 before the first window) and flushed after each window (or every `output.flush_interval`
 seconds), so a reader can watch it live and a kill -9 of any process, the broker included,
-leaves a file that opens and holds every window up to the last flush.
+leaves a file that opens and holds every window up to the last flush. Rows are queued and
+written in blocks at each flush: one HDF5 append per row cost about a millisecond per window.
 """
 from __future__ import annotations
 
@@ -80,7 +81,7 @@ class ResultsWriter:
         m.attrs["versions"] = json.dumps(software_versions())
         self._status = self.f.create_dataset("status", data=np.bytes_(b"running".ljust(1024)),
                                              dtype="S1024")
-        self._rows: dict[str, int] = {}
+        self._pending: dict[str, list] = {}
         self._last_flush = 0.0
         self.swmr = False
 
@@ -101,30 +102,39 @@ class ResultsWriter:
         self.swmr = True
         self.f.flush()
 
-    def _append(self, path: str, value) -> None:
-        ds = self.f[path]
-        n = ds.shape[0]
-        ds.resize(n + 1, axis=0)
-        ds[n] = value
-
-    def window(self, participant: str, meta: dict, records: dict[str, np.ndarray],
-               wall_s: float) -> None:
-        """Append one completed window of one participant."""
+    def windows(self, participant: str, metas: list[dict], records: dict[str, np.ndarray],
+                wall_s: float) -> None:
+        """Queue completed windows of one participant (records: rows stacked per output);
+        flush when the interval is over."""
         g = f"coupling/{participant}"
         for col in COUPLING_COLUMNS:
-            value = wall_s if col == "wall_s" else meta[col]
-            self._append(f"{g}/{col}", value)
-        for path, values in records.items():
-            self._append(path, values)
-        now = time.monotonic()
-        if now - self._last_flush >= self.flush_interval:
-            self.f.flush()
-            self._last_flush = now
+            self._pending.setdefault(f"{g}/{col}", []).extend(
+                [wall_s] * len(metas) if col == "wall_s" else [m[col] for m in metas])
+        for path, rows in records.items():
+            self._pending.setdefault(path, []).extend(rows)
+        if time.monotonic() - self._last_flush >= self.flush_interval:
+            self.flush()
+
+    def flush(self) -> None:
+        """Append every queued row (one resize per dataset) and flush the file."""
+        for path, rows in self._pending.items():
+            ds = self.f[path]
+            n = ds.shape[0]
+            ds.resize(n + len(rows), axis=0)
+            ds[n:] = np.asarray(rows)
+        self._pending = {}
+        self.f.flush()
+        self._last_flush = time.monotonic()
 
     def close(self, status: str) -> None:
         if self.f is None:
             return
         try:
+            if self.swmr:
+                try:
+                    self.flush()
+                except Exception as e:  # noqa: BLE001 - still record the status and close
+                    status = f"{status} (last rows lost: {type(e).__name__}: {e})"
             self._status[()] = np.bytes_(status.encode()[:1024].ljust(1024))
             self.f.flush()
         finally:

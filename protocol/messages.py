@@ -3,9 +3,11 @@
 A message is a fixed little-endian header, three short strings (run id, sender, body), an
 optional JSON document (control messages) and zero or more named float64 arrays with their
 shapes (data messages), each array 8-byte aligned so the receiver can view it without a copy.
+A data message carries every body of the interface at once, its arrays named
+"<body>/<field>"; its body string is the body's name when there is one, "*" otherwise.
 
-    header  <4s H B B q i H H d d>  magic "CSIM", protocol version, type, flags,
-                                    window index, iteration, array count, JSON length (kB=0),
+    header  <4s H B B q i H I d d>  magic "CSIM", protocol version, type, flags,
+                                    window index, iteration, array count, JSON length,
                                     time [s], dt [s]
     strings u8 length + UTF-8, three times: run id, sender, body
     json    u32 length + UTF-8 JSON (length 0: none)
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import enum
 import json
+import math
 import struct
 from dataclasses import dataclass, field
 
@@ -34,18 +37,19 @@ class MsgType(enum.IntEnum):
     CONFIG = 2      # broker -> participant: its case section and the coupling settings
     INTERFACE = 3   # participant -> broker: bodies, node counts, declared outputs
     START = 4       # broker -> all: every participant is ready and compatible
-    LOADS = 5       # first -> second: nodal loads of one body for (window, iteration)
-    STATE = 6       # second -> first: nodal state of one body for (window, iteration)
-    ITERATE = 7     # second -> first: the window did not converge, repeat it (arrays: none)
-    CONVERGED = 8   # second -> first: the window is complete
+    LOADS = 5       # first -> second: nodal loads of every body for (window, iteration)
+    STATE = 6       # second -> first: nodal state of every body, with the verdict in flags
     REPORT = 9      # participant -> broker: per-window coupling log and output records
     DONE = 10       # participant -> broker: reached the end time, finalized
     STOP = 11       # broker -> all: the run is over
     ABORT = 12      # anyone -> all: stop now, with a reason
 
 
-# Flags
-FLAG_NOT_CONVERGED = 1  # on CONVERGED: the iteration limit was reached and the run goes on
+# Flags of a STATE message: the verdict on the window. The iterate/converged decision rides
+# on the state it concerns because every extra message cost about 80 us per window here.
+FLAG_ITERATE = 1         # the window did not converge: repeat it with this (accelerated) state
+FLAG_CONVERGED = 2       # the window is complete
+FLAG_NOT_CONVERGED = 4   # with FLAG_CONVERGED: the iteration limit was reached, the run goes on
 
 
 class ProtocolError(ValueError):
@@ -90,7 +94,7 @@ def encode(msg: Message) -> bytes:
     parts.append(meta)
     offset = sum(len(p) for p in parts)
     for name, arr in msg.arrays.items():
-        a = np.ascontiguousarray(arr, dtype="<f8")
+        a = np.asarray(arr, dtype="<f8", order="C")  # (ascontiguousarray would make 0-d 1-d)
         head = bytearray()
         nb = name.encode()
         head += bytes((len(nb),)) + nb + bytes((a.ndim,))
@@ -164,7 +168,9 @@ def decode(buf: bytes | memoryview, *, check_finite: bool = True) -> Message:
             raise ProtocolError(f"array {name!r} of shape {shape} needs {nbytes} bytes, "
                                 f"only {n - pos} left")
         a = np.frombuffer(buf, dtype="<f8", count=count, offset=pos).reshape(shape)
-        if check_finite and not np.isfinite(a).all():
+        # A finite sum proves every entry finite (the cheap path); only a non-finite sum,
+        # which overflow can also cause, needs the entry-by-entry look.
+        if check_finite and not math.isfinite(a.sum()) and not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ProtocolError(f"array {name!r} holds a non-finite value at index "
                                 f"{tuple(int(i) for i in bad)}")

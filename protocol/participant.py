@@ -40,8 +40,8 @@ import zenoh
 from . import __version__
 from .acceleration import make_accelerator
 from .data import LOAD_FIELDS, STATE_FIELDS, BodyState, NodalLoads
-from .messages import (FLAG_NOT_CONVERGED, Message, MsgType, ProtocolError, decode, encode,
-                       expect)
+from .messages import (FLAG_CONVERGED, FLAG_ITERATE, FLAG_NOT_CONVERGED, Message, MsgType,
+                       ProtocolError, decode, encode, expect)
 from .session import Keys, check_name, open_session, session_config
 
 _POLL = 0.05  # s between checks of the abort flag while blocked
@@ -112,6 +112,13 @@ class Participant:
         self._to_peer = None
         self._out: dict[str, dict[str, np.ndarray]] = {}
         self._records: dict[str, np.ndarray] = {}
+        # Completed windows are reported to the broker in batches: a message per window
+        # woke the broker twice per window and cost the solvers CPU on a 2-core machine.
+        # A process killed with -9 loses at most this much of its own records.
+        self.report_interval = 0.05  # s
+        self._pending_windows: list[dict] = []
+        self._pending_records: dict[str, list] = {}
+        self._last_report = 0.0
 
     # ---------------------------------------------------------------- callbacks (Zenoh threads)
     def _on_control(self, sample: zenoh.Sample) -> None:
@@ -226,7 +233,7 @@ class Participant:
                     raise ValueError(f"{self.name}: {k} of body {body!r} has shape {v.shape}, "
                                      f"expected {self._out_shapes[body][k]}")
         for k, v in arrays.items():
-            if not np.isfinite(v).all():
+            if not math.isfinite(v.sum()) and not np.isfinite(v).all():
                 raise CouplingError(f"{self.name}: non-finite {k} written for body {body!r} at "
                                     f"t = {getattr(self, 't', 0.0):.6g} s; the solver has "
                                     f"diverged")
@@ -251,8 +258,8 @@ class Participant:
         in_fields = STATE_FIELDS if self.role == "first" else LOAD_FIELDS
         self._out_shapes = {b: {f: (n, c) for f, c in out_fields.items()} for b, n in
                             self.bodies.items()}
-        self._in_shapes = {b: {f: (n, c) for f, c in in_fields.items()} for b, n in
-                           self.bodies.items()}
+        self._in_wire_shapes = {f"{b}/{f}": (n, c) for b, n in self.bodies.items()
+                                for f, c in in_fields.items()}
         missing = [b for b in self.bodies if b not in self._out]
         if missing and self.role == "second":
             raise CouplingError(f"{self.name}: write() the initial state of bodies {missing} "
@@ -287,15 +294,12 @@ class Participant:
         # initialize); they are then sent with its first window.
         self._initial_sent = False
         if self.role == "second":
-            self._send_bodies(-1, 0, 0.0, 0.0, self._initial_out)
-            self._send(self._to_peer, self._data_msg(MsgType.CONVERGED, "", -1, 0, 0.0, 0.0))
+            self._send_bodies(-1, 0, 0.0, 0.0, self._initial_out, flags=FLAG_CONVERGED)
         elif len(self._initial_out) == len(self.bodies):
             self._send_initial_loads()
         self._in = self._receive_bodies(-1, 0)
         self.initial_data = self._in
-        if self.role == "first":
-            self._receive_verdict(-1, 0)
-        else:
+        if self.role == "second":
             self._x = self._state_vector(self._initial_out)
             if s.scheme != "parallel-explicit":
                 self._in = self._receive_bodies(0, 0)
@@ -383,18 +387,16 @@ class Participant:
                 self._send_initial_loads()
             self._send_bodies(k, i, self.t, dt)
             self._in = self._receive_bodies(k, i)
-            converged, limit_hit, residual = self._receive_verdict(k, i)
+            converged, limit_hit, residual = self._verdict
         else:
+            send = self._out
             if self.settings.implicit:
                 converged, limit_hit, residual = self._measure_and_accelerate(k, i)
-                send = self._accelerated if not converged else self._out
-                self._send_bodies(k, i, self.t, dt, send)
-            else:
-                self._send_bodies(k, i, self.t, dt)
-            verdict = MsgType.CONVERGED if converged else MsgType.ITERATE
-            flags = FLAG_NOT_CONVERGED if limit_hit else 0
-            self._send(self._to_peer, self._data_msg(verdict, "", k, i, self.t, dt, flags=flags,
-                                                     meta={"residual": residual}))
+                if not converged:
+                    send = self._accelerated
+            flags = (FLAG_CONVERGED if converged else FLAG_ITERATE) | \
+                (FLAG_NOT_CONVERGED if limit_hit else 0)
+            self._send_bodies(k, i, self.t, dt, send, flags=flags, meta={"residual": residual})
         self.iterations_total += 1
         if converged:
             self.t = self.settings.end_time if abs(self.t + dt - self.settings.end_time) <= \
@@ -405,7 +407,7 @@ class Participant:
             self.window += 1
             self.iteration = 0
             self._write_ckpt = self.settings.implicit
-            if self.role == "second":
+            if self.role == "second" and self.settings.implicit:
                 self._x = self._state_vector(self._out)
         else:
             self.iteration += 1
@@ -428,6 +430,7 @@ class Participant:
         """Tell the broker this participant is done, wait for its STOP, close the session."""
         self._finished = True
         try:
+            self._send_reports()
             self._send(self._to_broker, self._control(MsgType.DONE, {
                 "windows": getattr(self, "window", 0),
                 "not_converged_windows": getattr(self, "not_converged_windows", 0)}))
@@ -447,6 +450,7 @@ class Participant:
         self._finished = True
         msg = self._control(MsgType.ABORT, {"reason": reason})
         try:
+            self._send_reports()
             self._send(self._to_broker, msg)
             self._session.put(self.keys.broadcast, encode(msg))
             time.sleep(0.05)  # let Zenoh flush before the session closes
@@ -491,40 +495,35 @@ class Participant:
         cls = NodalLoads if fields is LOAD_FIELDS else BodyState
         return cls(**{f: arrays[f] for f in fields})
 
-    def _data_msg(self, mtype, body, k, i, t, dt, arrays=None, flags=0, meta=None) -> Message:
-        return Message(mtype, self.run_id, self.name, body, k, i, t, dt, flags, meta,
-                       arrays or {})
-
-    def _send_bodies(self, k, i, t, dt, data=None) -> None:
+    def _send_bodies(self, k, i, t, dt, data=None, flags=0, meta=None) -> None:
+        """One message with every body's arrays, named '<body>/<field>'."""
         mtype = MsgType.LOADS if self.role == "first" else MsgType.STATE
         data = data if data is not None else self._out
-        for body in self.bodies:
-            self._send(self._to_peer, self._data_msg(mtype, body, k, i, t, dt, data[body]))
+        arrays = {f"{b}/{f}": a for b in self.bodies for f, a in data[b].items()}
+        body = next(iter(self.bodies)) if len(self.bodies) == 1 else "*"
+        self._send(self._to_peer, Message(mtype, self.run_id, self.name, body, k, i, t, dt,
+                                          flags, meta, arrays))
 
-    def _receive(self, types, k, i, body=None, shapes=None) -> Message:
-        raw = self._wait(self._data, None, f"{types} from {self.peer!r}")
+    def _receive_bodies(self, k, i) -> dict[str, dict[str, np.ndarray]]:
+        mtype = MsgType.STATE if self.role == "first" else MsgType.LOADS
+        raw = self._wait(self._data, None, f"{mtype.name} from {self.peer!r}")
         try:
-            msg = decode(raw)
-            return expect(msg, run_id=self.run_id, types=types, sender=self.peer, window=k,
-                          iteration=i, body=body, shapes=shapes)
+            msg = expect(decode(raw), run_id=self.run_id, types=mtype, sender=self.peer,
+                         window=k, iteration=i, shapes=self._in_wire_shapes)
+            if mtype == MsgType.STATE and not msg.flags & (FLAG_CONVERGED | FLAG_ITERATE):
+                raise ProtocolError(f"{msg.describe()}: carries no iterate/converged verdict")
         except ProtocolError as e:
             reason = f"{self.name} rejected a message: {e}"
             self.abort(reason)
             raise CouplingError(reason) from None
-
-    def _receive_bodies(self, k, i) -> dict[str, dict[str, np.ndarray]]:
-        mtype = MsgType.STATE if self.role == "first" else MsgType.LOADS
-        got = {}
-        for body in self.bodies:
-            msg = self._receive(mtype, k, i, body, self._in_shapes[body])
-            got[body] = {f: a.copy() for f, a in msg.arrays.items()}
-            self._last_dt = msg.dt
+        self._last_dt = msg.dt
+        self._verdict = (bool(msg.flags & FLAG_CONVERGED), bool(msg.flags & FLAG_NOT_CONVERGED),
+                         float((msg.meta or {}).get("residual", 0.0)))
+        got = {b: {} for b in self.bodies}
+        for name, a in msg.arrays.items():
+            b, f = name.split("/", 1)
+            got[b][f] = a.copy()
         return got
-
-    def _receive_verdict(self, k, i) -> tuple[bool, bool, float]:
-        msg = self._receive((MsgType.CONVERGED, MsgType.ITERATE), k, i, body="", shapes={})
-        residual = float((msg.meta or {}).get("residual", 0.0))
-        return msg.type == MsgType.CONVERGED, bool(msg.flags & FLAG_NOT_CONVERGED), residual
 
     # Implicit coupling, second participant: convergence and acceleration of the state.
     def _state_vector(self, data) -> np.ndarray:
@@ -591,11 +590,23 @@ class Participant:
         return False, False, worst
 
     def _report(self, k, iterations, dt, residual, converged, compute, wait) -> None:
-        meta = {"window": k, "time": self.t, "dt": dt, "iterations": iterations,
-                "residual": residual, "converged": converged, "compute_s": compute,
-                "wait_s": wait}
-        msg = Message(MsgType.REPORT, self.run_id, self.name, "", k, iterations - 1, self.t, dt,
-                      0, meta, dict(self._records))
+        self._pending_windows.append({
+            "window": k, "time": self.t, "dt": dt, "iterations": iterations,
+            "residual": residual, "converged": converged, "compute_s": compute, "wait_s": wait})
+        for path, a in self._records.items():
+            self._pending_records.setdefault(path, []).append(a)
+        if time.monotonic() - self._last_report >= self.report_interval:
+            self._send_reports()
+
+    def _send_reports(self) -> None:
+        """One REPORT for every window completed since the last: rows stacked per output."""
+        if not self._pending_windows:
+            return
+        arrays = {path: np.stack(rows) for path, rows in self._pending_records.items()}
+        last = self._pending_windows[-1]
+        msg = Message(MsgType.REPORT, self.run_id, self.name, "", last["window"],
+                      last["iterations"] - 1, last["time"], last["dt"], 0,
+                      {"windows": self._pending_windows}, arrays)
         self._send(self._to_broker, msg)
-
-
+        self._pending_windows, self._pending_records = [], {}
+        self._last_report = time.monotonic()
