@@ -82,7 +82,8 @@ W_A = 19     # pseudo-acceleration at the start (6)
 W_DQ = 25    # increment over the substep: translation (3), rotation vector (3)
 W_R = 31     # residual / right-hand side / correction (6)
 W_VEL0 = 37  # zeros: velocity and acceleration of a static solve (6)
-WORK_COLUMNS = 43
+W_AUX = 43   # section-frame quaternion (4) and width axis (3) of each node, residual path
+WORK_COLUMNS = 50
 
 # Contraction |dx_k| / |dx_(k-1)| above which a reused (modified-Newton) matrix is refreshed.
 REFRESH_CONTRACTION = 0.25
@@ -547,10 +548,10 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
     if not want_K:
         return
 
-    # ---- tangent ----
+    # ---- tangent, built in the element frame and rotated once ----
     # Configuration part (derivative with respect to the nodal translations and spins) and
-    # rate part (through the velocities and accelerations) are built apart because the
-    # configuration columns of the rotations are chained with d(spin)/d(increment) = Ts.
+    # rate part (through the velocities and accelerations) are summed after the rotation
+    # columns of the configuration part are chained with d(spin)/d(increment) = Ts.
     TIa = m33[5]
     TIb = m33[6]
     tmp = m33[7]
@@ -578,14 +579,14 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
         for i in range(3):
             for j in range(3):
                 Ka[4 + i, 4 + j] += cK * Kh[i, j]
-    btkb(Bm, Ka, KB, Kloc)
+    btkb(Bm, Ka, KB, Kloc, False)
     if cK != 0.0:
-        # -Q G^T: the internal force rotates with the frame (Q = [S(n_1); ...; S(n_4)]).
+        # -Q G^T: internal and inertia forces turn with the frame, Q = [S(n_1); ...; S(n_4)].
         for blk in range(4):
             o = 3 * blk
-            n0 = floc[o]
-            n1 = floc[o + 1]
-            n2 = floc[o + 2]
+            n0 = floc[o] + fm[o]
+            n1 = floc[o + 1] + fm[o + 1]
+            n2 = floc[o + 2] + fm[o + 2]
             for j in range(12):
                 Kloc[o, j] -= cK * (-n2 * GT[1, j] + n1 * GT[2, j])
                 Kloc[o + 1, j] -= cK * (n2 * GT[0, j] - n0 * GT[2, j])
@@ -644,69 +645,58 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
             Kloc[10, j] += cK * ms0 * 0.5 * deb1
             Kloc[1, j] += cK * ms2 * dinv
             Kloc[7, j] -= cK * ms2 * dinv
-        # The inertia (and mass-proportional damping) force E M_l E^T a also turns with the
-        # frame: d(E f_m) = -E Q(f_m) G^T and E M_l d(E^T a) = E M_l A_bar G^T, with
-        # A_bar = [S(a_1); ...; S(a_4)] of the local accelerations.
-        for blk in range(4):
-            o = 3 * blk
-            n0 = fm[o]
-            n1 = fm[o + 1]
-            n2 = fm[o + 2]
-            for j in range(12):
-                Kloc[o, j] -= cK * (-n2 * GT[1, j] + n1 * GT[2, j])
-                Kloc[o + 1, j] -= cK * (n2 * GT[0, j] - n0 * GT[2, j])
-                Kloc[o + 2, j] -= cK * (-n1 * GT[0, j] + n0 * GT[1, j])
+        # E M_l d(E^T a) = E (M_l A_bar) G^T with A_bar = [S(a_1); ...; S(a_4)] of the local
+        # accelerations (plus alpha_R velocities).
         sa = v12[8]
         msa = v12[9]
-        for j in range(12):
-            # sa = A_bar G^T[:, j], i.e. a_blk x g_j per block
-            g0j = GT[0, j]
-            g1j = GT[1, j]
-            g2j = GT[2, j]
+        for c in range(3):
             for blk in range(4):
                 o = 3 * blk
                 a0 = al[o]
                 a1 = al[o + 1]
                 a2 = al[o + 2]
-                sa[o] = a1 * g2j - a2 * g1j
-                sa[o + 1] = a2 * g0j - a0 * g2j
-                sa[o + 2] = a0 * g1j - a1 * g0j
+                if c == 0:
+                    sa[o] = 0.0
+                    sa[o + 1] = a2
+                    sa[o + 2] = -a1
+                elif c == 1:
+                    sa[o] = -a2
+                    sa[o + 1] = 0.0
+                    sa[o + 2] = a0
+                else:
+                    sa[o] = a1
+                    sa[o + 1] = -a0
+                    sa[o + 2] = 0.0
             local_mass_times(prop, sa, msa)
-            for i in range(12):
-                Kloc[i, j] += cK * msa[i]
-    rotate_to_global(Kloc, Rr, K_out, tmp, False)
-    if cK != 0.0:
-        # Stiffness of the line-load end moments, which follow the chord:
-        # d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T) / ln.
+            for j in range(12):
+                g = GT[c, j]
+                if g != 0.0:
+                    for i in range(12):
+                        Kloc[i, j] += cK * msa[i] * g
+        # Line-load end moments follow the chord: d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T)
+        # / ln, in the element frame S(q_bar) diag(0, 1, 1) / ln.
+        ql0 = Rr[0, 0] * g0 + Rr[1, 0] * g1 + Rr[2, 0] * g2
+        ql1 = Rr[0, 1] * g0 + Rr[1, 1] * g1 + Rr[2, 1] * g2
+        ql2 = Rr[0, 2] * g0 + Rr[1, 2] * g1 + Rr[2, 2] * g2
+        f_ll = cK * ml * il
+        sq = ((0.0, -ql2, ql1), (ql2, 0.0, -ql0), (-ql1, ql0, 0.0))
         for i in range(3):
-            for j in range(3):
-                pij = ((1.0 if i == j else 0.0) - Rr[i, 0] * Rr[j, 0]) * il
-                tmp[i, j] = pij
-        sq = ((0.0, -g2, g1), (g2, 0.0, -g0), (-g1, g0, 0.0))
-        for i in range(3):
-            for j in range(3):
-                a = 0.0
-                for k in range(3):
-                    a += sq[i][k] * tmp[k, j]
-                a *= cK * ml
-                K_out[3 + i, j] -= a
-                K_out[3 + i, 6 + j] += a
-                K_out[9 + i, j] += a
-                K_out[9 + i, 6 + j] -= a
-    if cK != 0.0:
-        scale_rotation_columns(K_out, Tsa, 3, tmp)
-        scale_rotation_columns(K_out, Tsb, 9, tmp)
-    # Rate part: stiffness-proportional damping on the deformation rates, mass.
+            for j in (1, 2):
+                v = f_ll * sq[i][j]
+                Kloc[3 + i, j] -= v
+                Kloc[3 + i, 6 + j] += v
+                Kloc[9 + i, j] += v
+                Kloc[9 + i, 6 + j] -= v
+        # Ts in the element frame: Rr^T Ts Rr
+        local_rotation_columns(Kloc, Tsa, Rr, 3, tmp)
+        local_rotation_columns(Kloc, Tsb, Rr, 9, tmp)
+    # Rate part: stiffness-proportional damping on the deformation rates, and the mass.
     rate = cC * betaR
     if rate != 0.0:
         material_ka(Ka, rate, EA / l0, gj, k2, k3, TIa, TIb)
-        btkb(Bm, Ka, KB, Kloc)
-    else:
-        for i in range(12):
-            for j in range(12):
-                Kloc[i, j] = 0.0
+        btkb(Bm, Ka, KB, Kloc, True)
     local_mass_add(prop, cM + cC * alphaR, Kloc)
-    rotate_to_global(Kloc, Rr, K_out, tmp, True)
+    rotate_to_global(Kloc, Rr, K_out, tmp, False)
 
 
 @njit(cache=True)
@@ -736,20 +726,27 @@ def material_ka(Ka, scale, ea_l, gj, k2, k3, TIa, TIb):
 
 
 @njit(cache=True)
-def btkb(Bm, Ka, KB, Kloc):
-    """Kloc = B^T Ka B (B is 7 x 12)."""
+def btkb(Bm, Ka, KB, Kloc, add):
+    """Kloc (+)= B^T Ka B (B is 7 x 12 with 28 non-zeros: the zeros are skipped)."""
     for i in range(7):
         for j in range(12):
             s = 0.0
             for k in range(7):
-                s += Ka[i, k] * Bm[k, j]
+                bkj = Bm[k, j]
+                if bkj != 0.0:
+                    s += Ka[i, k] * bkj
             KB[i, j] = s
     for i in range(12):
         for j in range(12):
             s = 0.0
             for k in range(7):
-                s += Bm[k, i] * KB[k, j]
-            Kloc[i, j] = s
+                bki = Bm[k, i]
+                if bki != 0.0:
+                    s += bki * KB[k, j]
+            if add:
+                Kloc[i, j] += s
+            else:
+                Kloc[i, j] = s
 
 
 @njit(cache=True)
@@ -775,14 +772,22 @@ def rotate_to_global(Kloc, Rr, K_out, tmp, add):
 
 
 @njit(cache=True)
-def scale_rotation_columns(K_out, Ts, col, tmp):
-    """K_out[:, col:col+3] = K_out[:, col:col+3] @ Ts."""
-    for i in range(12):
-        a0 = K_out[i, col]
-        a1 = K_out[i, col + 1]
-        a2 = K_out[i, col + 2]
+def local_rotation_columns(Kloc, Ts, Rr, col, tmp):
+    """Kloc[:, col:col+3] = Kloc[:, col:col+3] @ (Rr^T Ts Rr): chains the rotation columns
+    of a matrix in the element frame with the global d(spin)/d(increment) Ts."""
+    for i in range(3):
         for j in range(3):
-            K_out[i, col + j] = a0 * Ts[0, j] + a1 * Ts[1, j] + a2 * Ts[2, j]
+            tmp[i, j] = Ts[i, 0] * Rr[0, j] + Ts[i, 1] * Rr[1, j] + Ts[i, 2] * Rr[2, j]
+    t = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            t[i, j] = Rr[0, i] * tmp[0, j] + Rr[1, i] * tmp[1, j] + Rr[2, i] * tmp[2, j]
+    for i in range(12):
+        a0 = Kloc[i, col]
+        a1 = Kloc[i, col + 1]
+        a2 = Kloc[i, col + 2]
+        for j in range(3):
+            Kloc[i, col + j] = a0 * t[0, j] + a1 * t[1, j] + a2 * t[2, j]
 
 
 @njit(cache=True)
@@ -808,6 +813,237 @@ def spin_tangent(t0, t1, t2, out):
     out[1, 2] -= a * t0
     out[2, 0] -= a * t1
     out[2, 1] += a * t0
+
+
+@njit(cache=True, inline="always")
+def element_residual(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale, resid):
+    """The generalized force of element e on nodes a, b (the f of element_eval, added to
+    resid), without the tangent: the path taken by every Newton iteration, written with
+    scalars and quaternions (one matrix-to-quaternion conversion per element) so that it
+    runs without temporary arrays. aux[i] = (section-frame quaternion of node i, its width
+    axis), from node_section_frames."""
+    l0 = eprop[e, P_L0]
+    alphaR = eprop[e, P_ALPHA]
+    betaR = eprop[e, P_BETA]
+    d0 = state[b, S_X] - state[a, S_X]
+    d1 = state[b, S_X + 1] - state[a, S_X + 1]
+    d2 = state[b, S_X + 2] - state[a, S_X + 2]
+    ln = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    il = 1.0 / ln
+    r10 = d0 * il
+    r11 = d1 * il
+    r12 = d2 * il
+    q0 = 0.5 * (aux[a, 4] + aux[b, 4])
+    q1 = 0.5 * (aux[a, 5] + aux[b, 5])
+    q2 = 0.5 * (aux[a, 6] + aux[b, 6])
+    c0 = r11 * q2 - r12 * q1
+    c1 = r12 * q0 - r10 * q2
+    c2 = r10 * q1 - r11 * q0
+    ic = 1.0 / math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    r30 = c0 * ic
+    r31 = c1 * ic
+    r32 = c2 * ic
+    r20 = r31 * r12 - r32 * r11
+    r21 = r32 * r10 - r30 * r12
+    r22 = r30 * r11 - r31 * r10
+    # frame quaternion (Shepperd on the matrix with columns r1, r2, r3)
+    tr = r10 + r21 + r32
+    if tr >= r10 and tr >= r21 and tr >= r32:
+        fw = 0.5 * math.sqrt(1.0 + tr)
+        f = 0.25 / fw
+        fx = (r22 - r31) * f
+        fy = (r30 - r12) * f
+        fz = (r11 - r20) * f
+    elif r10 >= r21 and r10 >= r32:
+        fx = 0.5 * math.sqrt(1.0 + r10 - r21 - r32)
+        f = 0.25 / fx
+        fw = (r22 - r31) * f
+        fy = (r20 + r11) * f
+        fz = (r30 + r12) * f
+    elif r21 >= r32:
+        fy = 0.5 * math.sqrt(1.0 - r10 + r21 - r32)
+        f = 0.25 / fy
+        fw = (r30 - r12) * f
+        fx = (r20 + r11) * f
+        fz = (r31 + r22) * f
+    else:
+        fz = 0.5 * math.sqrt(1.0 - r10 - r21 + r32)
+        f = 0.25 / fz
+        fw = (r11 - r20) * f
+        fx = (r30 + r12) * f
+        fy = (r31 + r22) * f
+    # local nodal rotations: conj(q_frame) * q_section
+    w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[a, 0], aux[a, 1], aux[a, 2], aux[a, 3])
+    ta0, ta1, ta2 = quat_log(w, x, y, z)
+    w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[b, 0], aux[b, 1], aux[b, 2], aux[b, 3])
+    tb0, tb1, tb2 = quat_log(w, x, y, z)
+    # local components of the width axes
+    pa0 = r10 * aux[a, 4] + r11 * aux[a, 5] + r12 * aux[a, 6]
+    pa1 = r20 * aux[a, 4] + r21 * aux[a, 5] + r22 * aux[a, 6]
+    pb0 = r10 * aux[b, 4] + r11 * aux[b, 5] + r12 * aux[b, 6]
+    pb1 = r20 * aux[b, 4] + r21 * aux[b, 5] + r22 * aux[b, 6]
+    iq2 = 2.0 / (pa1 + pb1)
+    eta = 0.5 * (pa0 + pb0) * iq2
+    g02 = eta * il
+    g03 = 0.5 * pa1 * iq2
+    g04 = -0.5 * pa0 * iq2
+    g09 = 0.5 * pb1 * iq2
+    g010 = -0.5 * pb0 * iq2
+    ca, _ = tinv_coefficients(ta0 * ta0 + ta1 * ta1 + ta2 * ta2)
+    cb, _ = tinv_coefficients(tb0 * tb0 + tb1 * tb1 + tb2 * tb2)
+    # local components of the nodal velocities (needed by both damping terms)
+    va0 = r10 * state[a, vel_col] + r11 * state[a, vel_col + 1] + r12 * state[a, vel_col + 2]
+    va1 = r20 * state[a, vel_col] + r21 * state[a, vel_col + 1] + r22 * state[a, vel_col + 2]
+    va2 = r30 * state[a, vel_col] + r31 * state[a, vel_col + 1] + r32 * state[a, vel_col + 2]
+    wa0 = r10 * state[a, vel_col + 3] + r11 * state[a, vel_col + 4] + r12 * state[a, vel_col + 5]
+    wa1 = r20 * state[a, vel_col + 3] + r21 * state[a, vel_col + 4] + r22 * state[a, vel_col + 5]
+    wa2 = r30 * state[a, vel_col + 3] + r31 * state[a, vel_col + 4] + r32 * state[a, vel_col + 5]
+    vb0 = r10 * state[b, vel_col] + r11 * state[b, vel_col + 1] + r12 * state[b, vel_col + 2]
+    vb1 = r20 * state[b, vel_col] + r21 * state[b, vel_col + 1] + r22 * state[b, vel_col + 2]
+    vb2 = r30 * state[b, vel_col] + r31 * state[b, vel_col + 1] + r32 * state[b, vel_col + 2]
+    wb0 = r10 * state[b, vel_col + 3] + r11 * state[b, vel_col + 4] + r12 * state[b, vel_col + 5]
+    wb1 = r20 * state[b, vel_col + 3] + r21 * state[b, vel_col + 4] + r22 * state[b, vel_col + 5]
+    wb2 = r30 * state[b, vel_col + 3] + r31 * state[b, vel_col + 4] + r32 * state[b, vel_col + 5]
+    ubar = ln - l0
+    ea0, ea1, ea2 = ta0, ta1, ta2
+    eb0, eb1, eb2 = tb0, tb1, tb2
+    if betaR != 0.0:
+        s0 = g02 * (va2 - vb2) + g03 * wa0 + g04 * wa1 + g09 * wb0 + g010 * wb1
+        s1 = il * (va2 - vb2)
+        s2 = il * (vb1 - va1)
+        da0, da1, da2 = tinv_apply(ta0, ta1, ta2, ca, -1.0, wa0 - s0, wa1 - s1, wa2 - s2)
+        db0, db1, db2 = tinv_apply(tb0, tb1, tb2, cb, -1.0, wb0 - s0, wb1 - s1, wb2 - s2)
+        ubar += betaR * (vb0 - va0)
+        ea0 += betaR * da0
+        ea1 += betaR * da1
+        ea2 += betaR * da2
+        eb0 += betaR * db0
+        eb1 += betaR * db1
+        eb2 += betaR * db2
+    N = eprop[e, P_EA] / l0 * ubar
+    gj = eprop[e, P_GJ] / l0
+    k2 = eprop[e, P_EI2] / l0
+    k3 = eprop[e, P_EI3] / l0
+    ma0 = gj * (ea0 - eb0)
+    mA0, mA1, mA2 = tinv_apply(ta0, ta1, ta2, ca, 1.0, ma0, k2 * (4.0 * ea1 + 2.0 * eb1),
+                               k3 * (4.0 * ea2 + 2.0 * eb2))
+    mB0, mB1, mB2 = tinv_apply(tb0, tb1, tb2, cb, 1.0, -ma0, k2 * (2.0 * ea1 + 4.0 * eb1),
+                               k3 * (2.0 * ea2 + 4.0 * eb2))
+    ms0 = mA0 + mB0
+    ms1 = mA1 + mB1
+    ms2 = mA2 + mB2
+    # f_local = r N + [0; mA; 0; mB] - G ms  (G^T rows: see element_eval)
+    fa0 = -N
+    fa1 = ms2 * il
+    fa2 = -(g02 * ms0 + il * ms1)
+    fb0 = N
+    fb1 = -ms2 * il
+    fb2 = g02 * ms0 + il * ms1
+    na0 = mA0 - g03 * ms0
+    na1 = mA1 - g04 * ms0
+    na2 = mA2
+    nb0 = mB0 - g09 * ms0
+    nb1 = mB1 - g010 * ms0
+    nb2 = mB2
+    # inertia and mass-proportional damping, element frame
+    A0 = r10 * state[a, acc_col] + r11 * state[a, acc_col + 1] + r12 * state[a, acc_col + 2]
+    A1 = r20 * state[a, acc_col] + r21 * state[a, acc_col + 1] + r22 * state[a, acc_col + 2]
+    A2 = r30 * state[a, acc_col] + r31 * state[a, acc_col + 1] + r32 * state[a, acc_col + 2]
+    A3 = r10 * state[a, acc_col + 3] + r11 * state[a, acc_col + 4] + r12 * state[a, acc_col + 5]
+    A4 = r20 * state[a, acc_col + 3] + r21 * state[a, acc_col + 4] + r22 * state[a, acc_col + 5]
+    A5 = r30 * state[a, acc_col + 3] + r31 * state[a, acc_col + 4] + r32 * state[a, acc_col + 5]
+    A6 = r10 * state[b, acc_col] + r11 * state[b, acc_col + 1] + r12 * state[b, acc_col + 2]
+    A7 = r20 * state[b, acc_col] + r21 * state[b, acc_col + 1] + r22 * state[b, acc_col + 2]
+    A8 = r30 * state[b, acc_col] + r31 * state[b, acc_col + 1] + r32 * state[b, acc_col + 2]
+    A9 = r10 * state[b, acc_col + 3] + r11 * state[b, acc_col + 4] + r12 * state[b, acc_col + 5]
+    A10 = r20 * state[b, acc_col + 3] + r21 * state[b, acc_col + 4] + r22 * state[b, acc_col + 5]
+    A11 = r30 * state[b, acc_col + 3] + r31 * state[b, acc_col + 4] + r32 * state[b, acc_col + 5]
+    if alphaR != 0.0:
+        A0 += alphaR * va0
+        A1 += alphaR * va1
+        A2 += alphaR * va2
+        A3 += alphaR * wa0
+        A4 += alphaR * wa1
+        A5 += alphaR * wa2
+        A6 += alphaR * vb0
+        A7 += alphaR * vb1
+        A8 += alphaR * vb2
+        A9 += alphaR * wb0
+        A10 += alphaR * wb1
+        A11 += alphaR * wb2
+    rhoA = eprop[e, P_RHOA]
+    rhoIp = eprop[e, P_RHOIP]
+    if eprop[e, P_LUMPED] > 0.5:
+        mt = 0.5 * rhoA * l0
+        mr = rhoA * l0 * l0 * l0 / 78.0
+        mx = 0.5 * rhoIp * l0
+        fa0 += mt * A0
+        fa1 += mt * A1
+        fa2 += mt * A2
+        na0 += mx * A3
+        na1 += mr * A4
+        na2 += mr * A5
+        fb0 += mt * A6
+        fb1 += mt * A7
+        fb2 += mt * A8
+        nb0 += mx * A9
+        nb1 += mr * A10
+        nb2 += mr * A11
+    else:
+        m6 = rhoA * l0 / 6.0
+        t6 = rhoIp * l0 / 6.0
+        c = rhoA * l0 / 420.0
+        cl = c * l0
+        cll = cl * l0
+        fa0 += m6 * (2.0 * A0 + A6)
+        fb0 += m6 * (A0 + 2.0 * A6)
+        na0 += t6 * (2.0 * A3 + A9)
+        nb0 += t6 * (A3 + 2.0 * A9)
+        fa1 += c * (156.0 * A1 + 54.0 * A7) + cl * (22.0 * A5 - 13.0 * A11)
+        na2 += cl * (22.0 * A1 + 13.0 * A7) + cll * (4.0 * A5 - 3.0 * A11)
+        fb1 += c * (54.0 * A1 + 156.0 * A7) + cl * (13.0 * A5 - 22.0 * A11)
+        nb2 += cl * (-13.0 * A1 - 22.0 * A7) + cll * (-3.0 * A5 + 4.0 * A11)
+        fa2 += c * (156.0 * A2 + 54.0 * A8) + cl * (-22.0 * A4 + 13.0 * A10)
+        na1 += cl * (-22.0 * A2 - 13.0 * A8) + cll * (4.0 * A4 - 3.0 * A10)
+        fb2 += c * (54.0 * A2 + 156.0 * A8) + cl * (-13.0 * A4 + 22.0 * A10)
+        nb1 += cl * (13.0 * A2 + 22.0 * A8) + cll * (-3.0 * A4 + 4.0 * A10)
+    # back to global, plus the line load (half to each node, end moments about the chord)
+    g0 = line_scale * eqline[e, 0]
+    g1 = line_scale * eqline[e, 1]
+    g2 = line_scale * eqline[e, 2]
+    hl = 0.5 * l0
+    ml = l0 * l0 / 12.0
+    mq0 = ml * (r11 * g2 - r12 * g1)
+    mq1 = ml * (r12 * g0 - r10 * g2)
+    mq2 = ml * (r10 * g1 - r11 * g0)
+    resid[a, 0] += r10 * fa0 + r20 * fa1 + r30 * fa2 - hl * g0
+    resid[a, 1] += r11 * fa0 + r21 * fa1 + r31 * fa2 - hl * g1
+    resid[a, 2] += r12 * fa0 + r22 * fa1 + r32 * fa2 - hl * g2
+    resid[a, 3] += r10 * na0 + r20 * na1 + r30 * na2 - mq0
+    resid[a, 4] += r11 * na0 + r21 * na1 + r31 * na2 - mq1
+    resid[a, 5] += r12 * na0 + r22 * na1 + r32 * na2 - mq2
+    resid[b, 0] += r10 * fb0 + r20 * fb1 + r30 * fb2 - hl * g0
+    resid[b, 1] += r11 * fb0 + r21 * fb1 + r31 * fb2 - hl * g1
+    resid[b, 2] += r12 * fb0 + r22 * fb1 + r32 * fb2 - hl * g2
+    resid[b, 3] += r10 * nb0 + r20 * nb1 + r30 * nb2 + mq0
+    resid[b, 4] += r11 * nb0 + r21 * nb1 + r31 * nb2 + mq1
+    resid[b, 5] += r12 * nb0 + r22 * nb1 + r32 * nb2 + mq2
+
+
+@njit(cache=True)
+def node_section_frames(state, qe0, aux, n):
+    """aux[i] = (q_i * q_E0, width axis of node i): the nodes' section frames."""
+    for i in range(n):
+        w, x, y, z = quat_mul(state[i, S_Q], state[i, S_Q + 1], state[i, S_Q + 2],
+                              state[i, S_Q + 3], qe0[0], qe0[1], qe0[2], qe0[3])
+        aux[i, 0] = w
+        aux[i, 1] = x
+        aux[i, 2] = y
+        aux[i, 3] = z
+        # second column of the rotation matrix of (w, x, y, z)
+        aux[i, 4] = 2.0 * (x * y - w * z)
+        aux[i, 5] = 1.0 - 2.0 * (x * x + z * z)
+        aux[i, 6] = 2.0 * (y * z + w * x)
 
 
 @njit(cache=True)
@@ -890,9 +1126,12 @@ def lu6_solve(A, piv, b):
 @njit(cache=True)
 def blocktri_factor(D, U, L, piv, n):
     """Block LU of the chain matrix: D[i] diagonal block, U[i] block (i, i+1), L[i] block
-    (i+1, i). Overwrites D with the LU of the Schur complements and U with D'^-1 U.
-    No pivoting across blocks: the iteration matrix of a supported (or inertia-carrying)
-    chain is block diagonally dominant enough; within a block we pivot."""
+    (i+1, i). Overwrites D[i] with the inverse of the i-th Schur complement and U[i] with
+    that inverse times U[i], so the solve is plain 6 x 6 matrix-vector products. No
+    pivoting across blocks (the iteration matrix of a supported or inertia-carrying chain is
+    block diagonally dominant enough); partial pivoting inside each block. piv is work
+    space. False if a block is singular."""
+    inv = np.empty((6, 6))
     col = np.empty(6)
     for i in range(n):
         if i > 0:
@@ -904,11 +1143,22 @@ def blocktri_factor(D, U, L, piv, n):
                     D[i, r, c] -= s
         if not lu6(D[i], piv[i]):
             return False
+        for c in range(6):
+            for r in range(6):
+                col[r] = 1.0 if r == c else 0.0
+            lu6_solve(D[i], piv[i], col)
+            for r in range(6):
+                inv[r, c] = col[r]
+        for r in range(6):
+            for c in range(6):
+                D[i, r, c] = inv[r, c]
         if i < n - 1:
             for c in range(6):
                 for r in range(6):
-                    col[r] = U[i, r, c]
-                lu6_solve(D[i], piv[i], col)
+                    s = 0.0
+                    for k in range(6):
+                        s += inv[r, k] * U[i, k, c]
+                    col[r] = s
                 for r in range(6):
                     U[i, r, c] = col[r]
     return True
@@ -917,20 +1167,27 @@ def blocktri_factor(D, U, L, piv, n):
 @njit(cache=True)
 def blocktri_solve(D, U, L, piv, n, b):
     """Solve with the factors of blocktri_factor; b (n x 6) is overwritten by the solution."""
+    y = np.empty(6)
     for i in range(n):
-        if i > 0:
-            for r in range(6):
-                s = 0.0
+        for r in range(6):
+            s = b[i, r]
+            if i > 0:
                 for k in range(6):
-                    s += L[i - 1, r, k] * b[i - 1, k]
-                b[i, r] -= s
-        lu6_solve(D[i], piv[i], b[i])
+                    s -= L[i - 1, r, k] * b[i - 1, k]
+            y[r] = s
+        for r in range(6):
+            s = 0.0
+            for k in range(6):
+                s += D[i, r, k] * y[k]
+            b[i, r] = s
     for i in range(n - 2, -1, -1):
         for r in range(6):
             s = 0.0
             for k in range(6):
                 s += U[i, r, k] * b[i + 1, k]
-            b[i, r] -= s
+            y[r] = s
+        for r in range(6):
+            b[i, r] -= y[r]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -963,15 +1220,29 @@ def node_rotations(state, Rn, n):
 
 @njit(cache=True)
 def assemble(state, vel_col, acc_col, fixed, loads, load_scale, eprop, eframe, eqline,
-             line_scale, cM, cC, cK, want_K, Rn, Ts, resid, D, U, L, n, ne, scratch):
+             line_scale, cM, cC, cK, want_K, Rn, Ts, aux, resid, D, U, L, n, ne, scratch):
     """Residual (element forces - nodal loads) of one body and, if want_K, its iteration
     matrix as blocks. Rows and columns of fixed DOFs become identity with zero residual.
-    vel_col / acc_col: first column of the velocity / acceleration in `state` (6 each)."""
+    vel_col / acc_col: first column of the velocity / acceleration in `state` (6 each).
+    Without the matrix the fast scalar path (element_residual) is taken; Rn and Ts are then
+    not used, aux is work space (n x 7)."""
     m33, GT, Bm, Ka, KB, Kloc, v12, f12, K12, vel12, acc12 = scratch
     q3 = np.empty(3)
     for i in range(n):
         for k in range(6):
             resid[i, k] = -load_scale * loads[i, k]
+    if not want_K:
+        # all elements of a body share the undeformed frame (straight beams)
+        qe0 = matrix_to_quat(eframe[0])
+        node_section_frames(state, qe0, aux, n)
+        for e in range(ne):
+            element_residual(e, e, e + 1, state, vel_col, acc_col, aux, eprop, eqline,
+                             line_scale, resid)
+        for i in range(n):
+            for k in range(6):
+                if fixed[i, k] > 0.5:
+                    resid[i, k] = 0.0
+        return
     if want_K:
         for i in range(n):
             for r in range(6):
@@ -1043,7 +1314,7 @@ def max_abs(a, n):
 
 
 @njit(cache=True)
-def set_configuration(state, work, Rn, n):
+def set_configuration(state, work, n):
     """Positions and quaternions at the end of the substep from the start values and the
     increment: x = x_n + du, q = exp(dtheta) q_n (exact exponential map)."""
     for i in range(n):
@@ -1057,8 +1328,6 @@ def set_configuration(state, work, Rn, n):
         state[i, S_Q + 1] = x * nq
         state[i, S_Q + 2] = y * nq
         state[i, S_Q + 3] = z * nq
-        quat_to_matrix(state[i, S_Q], state[i, S_Q + 1], state[i, S_Q + 2], state[i, S_Q + 3],
-                       Rn[i])
 
 
 @njit(cache=True)
@@ -1098,7 +1367,8 @@ def initial_acceleration(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L
         for k in range(6):
             state[i, S_VD + k] = 0.0
     assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
-             1.0, 0.0, 0.0, True, Rn, identity_blocks(n), resid, D, U, L, n, ne, scratch)
+             1.0, 0.0, 0.0, True, Rn, identity_blocks(n), work[:, W_AUX:W_AUX + 7], resid,
+             D, U, L, n, ne, scratch)
     if not blocktri_factor(D, U, L, piv, n):
         return False
     blocktri_solve(D, U, L, piv, n, resid)
@@ -1150,14 +1420,16 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
         fresh = False
         status = 1.0
         for it in range(maxit):
-            set_configuration(state, work, Rn, n)
+            set_configuration(state, work, n)
             set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
             if refresh:
+                node_rotations(state, Rn, n)
                 for i in range(n):
                     spin_tangent(work[i, W_DQ + 3], work[i, W_DQ + 4], work[i, W_DQ + 5],
                                  Ts[i])
             assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0,
-                     cM, cC, 1.0, refresh, Rn, Ts, resid, D, U, L, n, ne, scratch)
+                     cM, cC, 1.0, refresh, Rn, Ts, work[:, W_AUX:W_AUX + 7], resid, D, U, L,
+                     n, ne, scratch)
             total += 1
             rnorm = max_abs(resid, n)
             out[2] = rnorm
@@ -1185,7 +1457,7 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
                 for k in range(6):
                     work[i, W_DQ + k] -= resid[i, k]
             if corr <= tol:
-                set_configuration(state, work, Rn, n)
+                set_configuration(state, work, n)
                 set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
                 status = 0.0
                 break
@@ -1280,7 +1552,8 @@ def static_newton(state, fixed, loads, load_scale, eprop, eframe, eqline, line_s
             for k in range(7):
                 zeros[i, k] = state[i, k]
         assemble(zeros, S_V, S_VD, fixed, loads, load_scale, eprop, eframe, eqline, line_scale,
-                 0.0, 0.0, 1.0, True, Rn, Ts, resid, D, U, L, n, ne, scratch)
+                 0.0, 0.0, 1.0, True, Rn, Ts, work[:, W_AUX:W_AUX + 7], resid, D, U, L, n,
+                 ne, scratch)
         rnorm = max_abs(resid, n)
         out[1] = it + 1
         out[2] = rnorm
@@ -1321,7 +1594,7 @@ def assemble_matrix(state, fixed, loads, eprop, eframe, eqline, cM, cC, cK, Rn, 
     scratch = make_scratch()
     node_rotations(state, Rn, n)
     assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0, cM, cC, cK, True,
-             Rn, identity_blocks(n), resid, D, U, L, n, ne, scratch)
+             Rn, identity_blocks(n), np.empty((n, 7)), resid, D, U, L, n, ne, scratch)
 
 
 @njit(cache=True)
