@@ -170,7 +170,9 @@ def decode(buf: bytes | memoryview, *, check_finite: bool = True) -> Message:
         a = np.frombuffer(buf, dtype="<f8", count=count, offset=pos).reshape(shape)
         # A finite sum proves every entry finite (the cheap path); only a non-finite sum,
         # which overflow can also cause, needs the entry-by-entry look.
-        if check_finite and not math.isfinite(a.sum()) and not np.isfinite(a).all():
+        with np.errstate(over="ignore", invalid="ignore"):
+            suspicious = check_finite and not math.isfinite(a.sum())
+        if suspicious and not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ProtocolError(f"array {name!r} holds a non-finite value at index "
                                 f"{tuple(int(i) for i in bad)}")

@@ -1,0 +1,72 @@
+"""Helpers for the coupling-core tests: run `cosim` as a user would, read results.h5."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+OSCILLATOR = ROOT / "cases" / "oscillator.toml"
+K = 4 * np.pi ** 2          # wall springs, N/m
+K12 = 16 * np.pi ** 2       # coupling spring, N/m
+
+
+def cosim(*args, timeout=120, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "broker.cli", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def run_oscillator(out: Path, *sets: str, timeout=120) -> dict:
+    """Run the oscillator case; return u1, u2, v1, v2, time and the coupling log."""
+    args = ["run", OSCILLATOR, "--out", out]
+    for s in sets:
+        args += ["--set", s]
+    proc = cosim(*args, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    with h5py.File(out / "results.h5", "r") as f:
+        return {
+            "t": f["participants/mass1/time"][:],
+            "u1": f["participants/mass1/displacement"][:],
+            "v1": f["participants/mass1/velocity"][:],
+            "u2": f["bodies/mass2/node_position"][:, 0, 0],
+            "v2": f["bodies/mass2/node_velocity"][:, 0, 0],
+            "t2": f["bodies/mass2/time"][:],
+            "iterations": f["coupling/mass2/iterations"][:],
+            "converged": f["coupling/mass2/converged"][:],
+            "dt": f["coupling/mass1/dt"][:],
+        }
+
+
+def exact(t):
+    """Continuous two-mass solution for u(0) = (1, 0), v(0) = 0: modes at 2 pi and 6 pi rad/s."""
+    c1, c2 = np.cos(2 * np.pi * t), np.cos(6 * np.pi * t)
+    return 0.5 * (c1 + c2), 0.5 * (c1 - c2)
+
+
+def monolithic_trapezoid(dts):
+    """The same two-mass system integrated in one piece with the trapezoidal rule."""
+    Kmat = np.array([[K + K12, -K12], [-K12, K + K12]])
+    u, v = np.array([1.0, 0.0]), np.zeros(2)
+    a = -Kmat @ u
+    out = []
+    for dt in dts:
+        u_new = np.linalg.solve(Kmat + 4 / dt ** 2 * np.eye(2), 4 * u / dt ** 2 + 4 * v / dt + a)
+        v_new = 2 * (u_new - u) / dt - v
+        a = 4 * (u_new - u) / dt ** 2 - 4 * v / dt - a
+        u, v = u_new, v_new
+        out.append(np.concatenate([u, v]))
+    return np.array(out)
+
+
+def energy(r):
+    return 0.5 * (r["v1"] ** 2 + r["v2"] ** 2 + K * r["u1"] ** 2 + K * r["u2"] ** 2
+                  + K12 * (r["u2"] - r["u1"]) ** 2)
+
+
+@pytest.fixture
+def out(tmp_path):
+    return tmp_path / "run"
