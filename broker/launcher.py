@@ -54,6 +54,7 @@ class Launcher:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.nodes: dict[str, str] = {}
+        self.killed_by_launcher: set[str] = set()
 
     def _spawn(self, name: str, argv: list[str], progress_to_terminal: bool = False):
         log = self.out / "logs" / f"{name}.log"
@@ -112,15 +113,24 @@ class Launcher:
                 if all(rc is not None for rc in codes.values()):
                     break
                 if failure_at is not None and time.monotonic() - failure_at > GRACE_S:
+                    self.killed_by_launcher |= {n for n, rc in codes.items() if rc is None}
                     self._stop_all(signal.SIGKILL)
                 time.sleep(0.05)
         except KeyboardInterrupt:
             self._interrupt()
             return 130, f"interrupted; partial results in {self.out / 'results.h5'}"
         codes = {n: p.returncode for n, p in self.procs.items()}
+        self._write_process_table(codes)
         if all(rc == 0 for rc in codes.values()):
             return 0, ""
         return 1, self._cause(codes, first_failure)
+
+    def _write_process_table(self, codes: dict[str, int]) -> None:
+        """<out>/processes.json: how each process ended, for post-mortems and tests."""
+        table = {n: {"node": self.nodes[n], "pid": self.procs[n].pid, "returncode": rc,
+                     "killed_by_launcher": n in self.killed_by_launcher,
+                     "log": str(self.logs[n])} for n, rc in codes.items()}
+        (self.out / "processes.json").write_text(json.dumps(table, indent=2) + "\n")
 
     def _interrupt(self) -> None:
         # The broker first, so it closes the results file and tells the others.
@@ -144,8 +154,10 @@ class Launcher:
                   not (first_failure and first_failure[0] != n and rc == -signal.SIGKILL)]
         if first_failure and first_failure[1] < 0:
             n = first_failure[0]
+            hint = ("; results.h5 holds the windows up to its last flush (open it with "
+                    "h5py.File(path, 'r', swmr=True))" if n == "broker" else "")
             return (f"{self._describe(n)} (pid {self.procs[n].pid}) was killed by "
-                    f"{_signal_name(first_failure[1])}")
+                    f"{_signal_name(first_failure[1])}{hint}")
         status = self.out / "status.json"
         if status.exists():
             try:

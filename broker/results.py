@@ -144,3 +144,17 @@ class ResultsWriter:
 
 def read_status(f: h5py.File) -> str:
     return bytes(f["status"][()]).rstrip(b" \0").decode()
+
+
+def open_results(path) -> h5py.File:
+    """Open a results file for reading, including one whose broker was killed mid-run.
+
+    A killed SWMR writer leaves the file's "open for writing" flag set; a SWMR reader may
+    still open it and sees every flushed window (so may `h5clear -s results.h5`).
+    """
+    try:
+        return h5py.File(path, "r")
+    except OSError as e:
+        if "already open for write" not in str(e):
+            raise
+        return h5py.File(path, "r", swmr=True)

@@ -1,0 +1,219 @@
+"""Faults with real processes and real Zenoh sessions on loopback.
+
+kill -9 of any process, a participant that never joins, malformed or unexpected messages,
+and two runs side by side on one machine.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from broker.results import open_results, read_status
+from protocol.data import NodalLoads
+from protocol.messages import Message, MsgType, encode
+from protocol.participant import Participant
+from protocol.session import Keys, free_tcp_port
+
+from .conftest import OSCILLATOR, ROOT, monolithic_trapezoid, run_oscillator
+
+# The issue asks that everyone stops within 5 s of a death; the launcher's own grace period
+# is also 5 s, so the test checks that no survivor had to be killed by the launcher.
+DEADLINE_S = 5.0
+
+
+def _children(ppid: int) -> dict[int, str]:
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == ppid:
+            out[int(d.name)] = cmd
+    return out
+
+
+def _start_long_run(out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out", str(out),
+         "--set", "run.end_time=10000", "--set", "coupling.scheme=serial-explicit",
+         "--set", "output.flush_interval=0.1"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_running(out: Path, launcher: subprocess.Popen, timeout=30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert launcher.poll() is None, launcher.communicate()
+        log = out / "logs" / "broker.log"
+        f = out / "results.h5"
+        if f.exists() and log.exists():
+            try:
+                with h5py.File(f, "r", swmr=True) as h:
+                    if h["coupling/mass1/window"].shape[0] > 50:
+                        return
+            except (OSError, KeyError):
+                pass
+        time.sleep(0.2)
+    raise AssertionError("the run did not get going")
+
+
+@pytest.mark.parametrize("victim", ["broker", "mass1", "mass2"])
+def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
+    out = tmp_path / "run"
+    launcher = _start_long_run(out)
+    try:
+        _wait_running(out, launcher)
+        kids = _children(launcher.pid)
+        target = [pid for pid, cmd in kids.items()
+                  if (f" {victim} " in cmd and victim == "broker" and "broker.cli broker" in cmd)
+                  or f"--name {victim} " in cmd]
+        assert len(target) == 1, kids
+        killed_at = time.monotonic()
+        os.kill(target[0], signal.SIGKILL)
+        _, stderr = launcher.communicate(timeout=30)
+        elapsed = time.monotonic() - killed_at
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 1
+    assert elapsed < DEADLINE_S, f"took {elapsed:.1f} s"
+    last = stderr.strip().splitlines()[-1]
+    assert "killed by signal 9 (SIGKILL)" in last and repr(victim) in last or \
+        (victim == "broker" and "the broker" in last and "SIGKILL" in last), last
+    table = json.loads((out / "processes.json").read_text())
+    survivors = [n for n in table if n != victim]
+    assert not any(table[n]["killed_by_launcher"] for n in survivors), table
+    assert all(table[n]["returncode"] != 0 for n in survivors), table
+    # Readable, and consistent up to the last flushed window.
+    with open_results(out / "results.h5") as f:
+        status = read_status(f)
+        t1 = f["participants/mass1/time"][:]
+        w1 = f["coupling/mass1/window"][:]
+        assert t1.size > 50 and np.all(np.diff(t1) > 0)
+        assert np.array_equal(w1, np.arange(w1.size))
+        if victim == "broker":
+            assert status == "running"      # it never got to write its verdict
+        else:
+            assert status.startswith("failed:") and victim in status, status
+
+
+def test_a_participant_that_never_joins_times_out_with_its_name(tmp_path):
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    broker = subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "broker", str(OSCILLATOR), "--out",
+         str(tmp_path), "--run-id", "lonely", "--listen", ep, "--set", "run.join_timeout=3"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mass1 = subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "oscillator", "--name", "mass1", "--run-id",
+         "lonely", "--connect", ep], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    _, berr = broker.communicate(timeout=30)
+    _, merr = mass1.communicate(timeout=30)
+    assert broker.returncode == 1
+    assert "'mass2' (structure) never joined within 3 s" in berr
+    assert mass1.returncode == 1 and "never joined" in merr
+    assert "Traceback" not in berr + merr
+
+
+class RogueFirst:
+    """The first participant played by the test, to send messages a real one never would."""
+
+    def __init__(self, tmp_path: Path):
+        self.port = free_tcp_port()
+        ep = f"tcp/127.0.0.1:{self.port}"
+        self.run_id = f"rogue{self.port}"
+        self.broker = subprocess.Popen(
+            [sys.executable, "-m", "broker.cli", "broker", str(OSCILLATOR), "--out",
+             str(tmp_path), "--run-id", self.run_id, "--listen", ep],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.structure = subprocess.Popen(
+            [sys.executable, "-m", "broker.cli", "structure", "--name", "mass2", "--run-id",
+             self.run_id, "--connect", ep], cwd=ROOT, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True)
+        self.p = Participant("mass1", "oscillator", run_id=self.run_id, connect=[ep])
+        self.p.join()
+        self.p.write("mass2", NodalLoads.zeros(1))
+        self.p.initialize(bodies={"mass2": 1})
+
+    def send(self, raw: bytes) -> None:
+        self.p._session.put(Keys(self.run_id).data("mass2"), raw)
+
+    def loads(self, window=0, force=None, shape=(1, 3)) -> Message:
+        f = np.zeros(shape) if force is None else force
+        return Message(MsgType.LOADS, self.run_id, "mass1", "mass2", window, 0, 0.0, 0.01, 0,
+                       None, {"mass2/force": f, "mass2/moment": np.zeros(shape)})
+
+    def finish(self):
+        _, err = self.structure.communicate(timeout=20)
+        self.broker.communicate(timeout=20)
+        self.p.close()
+        return err
+
+
+@pytest.mark.parametrize("defect, words", [
+    ("version", "protocol version 2 not supported"),
+    ("shape", "'mass2/force' has shape (2, 3), expected (1, 3)"),
+    ("window", "expected window 0"),
+    ("nan", "'mass2/force' holds a non-finite value at index (0, 1)"),
+])
+def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
+    rogue = RogueFirst(tmp_path)
+    try:
+        # initialize() already sent the correct initial loads; window 0 comes broken.
+        if defect == "version":
+            raw = bytearray(encode(rogue.loads()))
+            raw[4:6] = (2).to_bytes(2, "little")
+            rogue.send(bytes(raw))
+        elif defect == "shape":
+            rogue.send(encode(rogue.loads(shape=(2, 3))))
+        elif defect == "window":
+            rogue.send(encode(rogue.loads(window=5)))
+        elif defect == "nan":
+            rogue.send(encode(rogue.loads(force=np.array([[0.0, np.nan, 0.0]]))))
+        err = rogue.finish()
+    finally:
+        for proc in (rogue.structure, rogue.broker):
+            if proc.poll() is None:
+                proc.kill()
+    assert rogue.structure.returncode == 1
+    assert words in err, err
+    assert "Traceback" not in err
+    # Nothing was applied: the structure never completed a window.
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert f["coupling/mass2/window"].shape[0] == 0
+        assert "rejected a message" in read_status(f)
+
+
+def test_two_runs_at_once_do_not_cross_talk(tmp_path):
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out",
+         str(tmp_path / name), "--set", f"mass1.displacement={u0}", "--set", "run.end_time=2"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, u0 in (("a", 1.0), ("b", 1.0))]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+    for name in ("a", "b"):
+        with h5py.File(tmp_path / name / "results.h5", "r") as f:
+            dt = f["coupling/mass1/dt"][:]
+            got = np.column_stack([f["participants/mass1/displacement"][:],
+                                   f["bodies/mass2/node_position"][:, 0, 0]])
+            ids = f.attrs["run_id"]
+        ref = monolithic_trapezoid(dt)[:, :2]
+        assert np.abs(got - ref).max() < 1e-8
+        assert got.shape[0] == 200
+    assert len({h5py.File(tmp_path / n / "results.h5", "r").attrs["run_id"] for n in "ab"}) == 2
