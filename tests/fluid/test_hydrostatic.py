@@ -39,9 +39,11 @@ def test_pressure_profile_within_2_percent(tank_run):
     # pressure gauge averages out. The issue asks for 2 % of rho g (H - z) at every depth.
     for d in DEPTHS:
         p = np.mean([float(x[f"p{d}"]) for x in late])
+        print(f"depth {d} m: p / (rho g d) - 1 = {p / (RHO_G * d) - 1.0:+.4f} (tolerance 0.02)")
         assert abs(p / (RHO_G * d) - 1.0) < 0.02, (d, p, RHO_G * d)
     # the free surface stays where it was filled (within a quarter of a particle spacing)
     eta = np.mean([float(x["eta"]) for x in late])
+    print(f"surface {eta:.5f} m (filled to {H} m, tolerance {0.25 * DP} m)")
     assert abs(eta - H) < 0.25 * DP
 
 
@@ -62,6 +64,9 @@ def test_no_spurious_growing_motion(tank_run):
     s, _, ke, vmax, t = tank_run
     # "At rest": the largest particle speed after settling is under 1 % of the
     # gravity-wave speed sqrt(g H) = 2.2 m/s (the DBC start-up transient is ~1e-3 m/s).
+    print(f"max speed after 0.5 s: {vmax[t >= 0.5].max():.2e} m/s (bound "
+          f"{0.01 * np.sqrt(9.81 * H):.3f}); KE peak last/middle third "
+          f"{ke[t >= 1.0].max() / ke[(t >= 0.5) & (t < 1.0)].max():.2f} (bound 2)")
     assert vmax[t >= 0.5].max() < 0.01 * np.sqrt(9.81 * H)
     # Not growing: the kinetic energy of the last third is no larger than twice the peak of the
     # middle third (an instability grows by orders of magnitude, the settling decays).

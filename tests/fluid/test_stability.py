@@ -34,6 +34,8 @@ def test_stable_range(cfl, coefsound):
     z = run_front(s, A, [1.5, 3.0])
     d = s.diagnostics()
     ref = reference(coefsound)
+    print(f"CFL {cfl} coefsound {coefsound}: front rel. change vs CFL 0.1 "
+          f"{np.max(np.abs(z - ref) / ref):.1e} (tol 0.01), rho {d['rho_min']:.1f}..{d['rho_max']:.1f}")
     # inside the stable range the front does not depend on the time step: within 1 % of the
     # CFL 0.1 run (the symplectic scheme is second order in dt; measured differences are
     # ~1e-4 of Z, the 1 % allows for the front particle changing under a perturbation)
@@ -53,6 +55,8 @@ def test_beyond_range_stops_with_diagnosis(cfl, coefsound, max_steps):
             # every state the caller can observe before the raise is finite
             assert np.isfinite(s.fluid_positions()).all()
             assert np.isfinite(s.fluid_density()).all()
+    print(f"CFL {cfl} coefsound {coefsound}: {err.value.reason} at step {err.value.step} "
+          f"(limit {max_steps})")
     assert err.value.reason in ("density", "speed", "nonfinite")
     assert err.value.step <= max_steps
     # after a divergence the solver refuses to go on or be sampled (no garbage downstream)
