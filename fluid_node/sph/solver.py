@@ -15,6 +15,8 @@ import numpy as np
 
 from . import scheme as sc
 from .geometry import build, to3
+from protocol.schema import CaseError
+
 from .section import normalise
 
 
@@ -102,7 +104,8 @@ class FluidSolver:
                 ng[k] = int(length[k] // cmin)
                 if ng[k] < 2 * sc.REACH + 1:
                     lmin = (2 * sc.REACH + 1) * cmin
-                    raise ValueError(f"periodic axis {'xyz'[k]}: the domain length "
+                    raise CaseError(f"{origin}: fluid.domain.periodic: axis {'xyz'[k]}: the "
+                                    f"domain length "
                                      f"{length[k]:g} m must be at least {lmin:g} m "
                                      f"({2 * sc.REACH + 1} cells of {cmin:g} m)")
                 csize[k] = length[k] / ng[k]
@@ -112,7 +115,8 @@ class FluidSolver:
         self._ng, self._lg, self._icell = ng, length.copy(), 1.0 / csize
         ncells = int(ng.prod())
         if ncells > 2 ** 31:
-            raise ValueError(f"{ncells} cells: the domain is too large for dp = {dp}")
+            raise CaseError(f"{origin}: fluid.domain: {ncells} cells, the domain is too large "
+                            f"for dp = {dp}")
 
         # ---- arrays (capacity = initial count: particles are only ever removed)
         n = len(pos)
@@ -120,7 +124,8 @@ class FluidSolver:
         self.n_initial_fluid = int((kind == sc.FLUID).sum())
         self.n_boundary = n - self.n_initial_fluid
         if self.n_initial_fluid == 0:
-            raise ValueError("no fluid particles were generated (check fills and dp)")
+            raise CaseError(f"{origin}: fluid.fills: no fluid particles were generated (check "
+                            "the fills, the boxes and dp)")
         self.S = np.zeros((n, 8))
         self.S[:, 0:3], self.S[:, 3:6], self.S[:, 6] = pos, vel, rho
         self.S0 = np.zeros((n, 7))

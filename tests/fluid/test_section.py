@@ -33,3 +33,13 @@ def test_errors_name_the_key(change, words):
     with pytest.raises(CaseError) as err:
         normalise({**BASE, **change}, "case.toml")
     assert words in str(err.value) and "case.toml" in str(err.value)
+
+
+def test_solver_rejects_too_short_periodic_axis():
+    from fluid_node.sph import FluidSolver
+    sec = dict(dimensions=2, dp=0.01, h_swl=0.1, gravity=[0.0, 0.0],
+               fills=[dict(min=[0, 0], max=[0.04, 0.2])],
+               domain=dict(min=[0, 0], max=[0.04, 0.2], periodic=["x"]))
+    with pytest.raises(CaseError) as err:
+        FluidSolver(sec, "case.toml")
+    assert "fluid.domain.periodic" in str(err.value) and "case.toml" in str(err.value)
