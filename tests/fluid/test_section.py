@@ -43,3 +43,20 @@ def test_solver_rejects_too_short_periodic_axis():
     with pytest.raises(CaseError) as err:
         FluidSolver(sec, "case.toml")
     assert "fluid.domain.periodic" in str(err.value) and "case.toml" in str(err.value)
+
+
+def test_docs_examples_are_valid():
+    """The TOML examples in docs/fluid.md validate, and the 2-D one builds the DualSPHysics
+    particle count (21,001 with one wall layer there; 20,000 fluid here)."""
+    import re
+    import tomllib
+    from pathlib import Path
+    from fluid_node.sph import FluidSolver
+    text = (Path(__file__).resolve().parents[2] / "docs" / "fluid.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", text, re.S)
+    assert len(blocks) == 2
+    for b in blocks:
+        normalise(tomllib.loads(b)["fluid"], "docs/fluid.md")
+    s = FluidSolver(tomllib.loads(blocks[0])["fluid"], "docs/fluid.md")
+    assert s.particle_counts()["fluid"] == 20000
+    assert s.probe_layout() == {"p_wall": (), "gauge": ()}
