@@ -7,6 +7,7 @@ COPY broker broker
 COPY fluid_node fluid_node
 COPY structure_node structure_node
 COPY oscillator_node oscillator_node
+COPY load_node load_node
 COPY cases cases
 RUN pip install --no-cache-dir .
 ENV PYTHONUNBUFFERED=1 NUMBA_CACHE_DIR=/tmp/numba-cache

@@ -21,6 +21,7 @@ NODE_MODULES = {
     "fluid": "fluid_node.section",
     "structure": "structure_node.section",
     "oscillator": "oscillator_node.section",
+    "load": "load_node.section",
 }
 
 SCHEMES = ("serial-explicit", "parallel-explicit", "serial-implicit")

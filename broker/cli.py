@@ -2,7 +2,7 @@
 
     cosim run CASE [--set KEY=VALUE ...] [--out DIR]      broker + participants on loopback
     cosim broker CASE [--set ...] --out DIR [--listen EP | --router EP] [--run-id ID]
-    cosim fluid|structure|oscillator [--name N] [--run-id ID] [--connect EP] [--listen EP]
+    cosim fluid|structure|oscillator|load [--name N] [--run-id ID] [--connect EP] [--listen EP]
     cosim check CASE [--set ...]                          validate a case and print it
     cosim keys                                            document every case key
 
@@ -22,6 +22,7 @@ NODE_PROGRAMS = {
     "fluid": "fluid_node.node",
     "structure": "structure_node.node",
     "oscillator": "oscillator_node.node",
+    "load": "load_node.node",
 }
 
 
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for node in NODE_PROGRAMS:
         p = sub.add_parser(node, help=f"run the {node} participant alone")
-        node_arguments(p, default_name=node if node != "oscillator" else "mass1")
+        node_arguments(p, default_name={"oscillator": "mass1"}.get(node, node))
 
     chk = sub.add_parser("check", help="validate a case and print it with defaults filled in")
     chk.add_argument("case")

@@ -52,4 +52,8 @@ def backend_class(backend: str, where: str = "structure.backend", origin: str = 
 
 def backend_body_schema(backend: str, where: str, origin: str) -> Table | None:
     """The per-body Table of a backend (None: the backend validates its bodies itself)."""
-    return getattr(backend_class(backend, where, origin), "BODY", None)
+    cls = backend_class(backend, where, origin)
+    if backend == "native":
+        from .beam import BEAM_BODY
+        return BEAM_BODY
+    return getattr(cls, "BODY", None)

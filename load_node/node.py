@@ -1,0 +1,39 @@
+"""The load participant's loop: prescribed loads out, the body's state in (and recorded)."""
+from __future__ import annotations
+
+import numpy as np
+
+from protocol.data import NodalLoads
+
+from .section import validate_section
+
+
+def solve(p, section: dict) -> None:
+    s = validate_section(section, p.name, "the case section sent by the broker")
+    body, n, idx = s["body"], s["nodes"], s["node_index"]
+    force, moment = np.array(s["force"]), np.array(s["moment"])
+
+    def loads_at(t: float) -> NodalLoads:
+        ramp = 1.0 if s["ramp_time"] == 0 else min(1.0, t / s["ramp_time"])
+        loads = NodalLoads.zeros(n)
+        loads.force[idx] = ramp * force
+        loads.moment[idx] = ramp * moment
+        return loads
+
+    p.write(body, loads_at(0.0))
+    name = p.name
+    p.initialize(bodies={body: n}, outputs={f"participants/{name}/time": (),
+                                            f"participants/{name}/force": (3,)})
+    while p.is_coupling_ongoing():
+        dt = min(s["window"], p.max_window_size())
+        p.read(body)
+        loads = loads_at(p.t + dt)   # the load at the window's end, held over the window
+        p.write(body, loads)
+        p.record(f"participants/{name}/time", p.t + dt)
+        p.record(f"participants/{name}/force", loads.force[idx])
+        p.advance(dt)
+
+
+def main(args) -> int:
+    from protocol.runner import node_main
+    return node_main("load", solve, args)
