@@ -87,6 +87,8 @@ WORK_COLUMNS = 50
 
 # Contraction |dx_k| / |dx_(k-1)| above which a reused (modified-Newton) matrix is refreshed.
 REFRESH_CONTRACTION = 0.25
+# Newton stops when the estimated remaining error is below NEWTON_SAFETY * tolerance.
+NEWTON_SAFETY = 0.1
 
 # ---------------------------------------------------------------------------------------------
 # Rotation algebra
@@ -557,17 +559,6 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
     tmp = m33[7]
     tinv_matrix(ta0, ta1, ta2, ca, TIa)
     tinv_matrix(tb0, tb1, tb2, cb, TIb)
-    # B = [r; Sel_a - G^T; Sel_b - G^T]
-    for j in range(12):
-        Bm[0, j] = 0.0
-        for i in range(3):
-            Bm[1 + i, j] = -GT[i, j]
-            Bm[4 + i, j] = -GT[i, j]
-    Bm[0, 0] = -1.0
-    Bm[0, 6] = 1.0
-    for i in range(3):
-        Bm[1 + i, 3 + i] += 1.0
-        Bm[4 + i, 9 + i] += 1.0
     material_ka(Ka, cK, EA / l0, gj, k2, k3, TIa, TIb)
     if cK != 0.0:
         Kh = m33[8]
@@ -579,7 +570,7 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
         for i in range(3):
             for j in range(3):
                 Ka[4 + i, 4 + j] += cK * Kh[i, j]
-    btkb(Bm, Ka, KB, Kloc, False)
+    btkb(GT, Ka, KB, Kloc, False)
     if cK != 0.0:
         # -Q G^T: internal and inertia forces turn with the frame, Q = [S(n_1); ...; S(n_4)].
         for blk in range(4):
@@ -669,10 +660,9 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
                     sa[o + 2] = 0.0
             local_mass_times(prop, sa, msa)
             for j in range(12):
-                g = GT[c, j]
-                if g != 0.0:
-                    for i in range(12):
-                        Kloc[i, j] += cK * msa[i] * g
+                g = cK * GT[c, j]
+                for i in range(12):
+                    Kloc[i, j] += msa[i] * g
         # Line-load end moments follow the chord: d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T)
         # / ln, in the element frame S(q_bar) diag(0, 1, 1) / ln.
         ql0 = Rr[0, 0] * g0 + Rr[1, 0] * g1 + Rr[2, 0] * g2
@@ -694,7 +684,7 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
     rate = cC * betaR
     if rate != 0.0:
         material_ka(Ka, rate, EA / l0, gj, k2, k3, TIa, TIb)
-        btkb(Bm, Ka, KB, Kloc, True)
+        btkb(GT, Ka, KB, Kloc, True)
     local_mass_add(prop, cM + cC * alphaR, Kloc)
     rotate_to_global(Kloc, Rr, K_out, tmp, False)
 
@@ -726,49 +716,67 @@ def material_ka(Ka, scale, ea_l, gj, k2, k3, TIa, TIb):
 
 
 @njit(cache=True)
-def btkb(Bm, Ka, KB, Kloc, add):
-    """Kloc (+)= B^T Ka B (B is 7 x 12 with 28 non-zeros: the zeros are skipped)."""
+def btkb(GT, Ka, KB, Kloc, add):
+    """Kloc (+)= B^T Ka B for B = [r; Sel_a - G^T; Sel_b - G^T] (7 x 12), using that
+    structure: Ka B = selections of Ka - (Ka_a + Ka_b) G^T, and the same on the left.
+    KB (7 x 12) is work space."""
+    # KB = Ka B
     for i in range(7):
+        s0 = Ka[i, 1] + Ka[i, 4]
+        s1 = Ka[i, 2] + Ka[i, 5]
+        s2 = Ka[i, 3] + Ka[i, 6]
         for j in range(12):
-            s = 0.0
-            for k in range(7):
-                bkj = Bm[k, j]
-                if bkj != 0.0:
-                    s += Ka[i, k] * bkj
-            KB[i, j] = s
-    for i in range(12):
-        for j in range(12):
-            s = 0.0
-            for k in range(7):
-                bki = Bm[k, i]
-                if bki != 0.0:
-                    s += bki * KB[k, j]
+            KB[i, j] = -(s0 * GT[0, j] + s1 * GT[1, j] + s2 * GT[2, j])
+        KB[i, 0] -= Ka[i, 0]
+        KB[i, 6] += Ka[i, 0]
+        for c in range(3):
+            KB[i, 3 + c] += Ka[i, 1 + c]
+            KB[i, 9 + c] += Ka[i, 4 + c]
+    # Kloc = B^T KB
+    for j in range(12):
+        t0 = KB[1, j] + KB[4, j]
+        t1 = KB[2, j] + KB[5, j]
+        t2 = KB[3, j] + KB[6, j]
+        for i in range(12):
+            v = -(GT[0, i] * t0 + GT[1, i] * t1 + GT[2, i] * t2)
             if add:
-                Kloc[i, j] += s
+                Kloc[i, j] += v
             else:
-                Kloc[i, j] = s
+                Kloc[i, j] = v
+        Kloc[0, j] -= KB[0, j]
+        Kloc[6, j] += KB[0, j]
+        for c in range(3):
+            Kloc[3 + c, j] += KB[1 + c, j]
+            Kloc[9 + c, j] += KB[4 + c, j]
 
 
 @njit(cache=True)
 def rotate_to_global(Kloc, Rr, K_out, tmp, add):
-    """K_out (+)= E Kloc E^T with E = diag(Rr, Rr, Rr, Rr), block by block."""
-    for bi in range(4):
+    """K_out (+)= E Kloc E^T with E = diag(Rr, Rr, Rr, Rr): right factor into K_out, then the
+    left factor in place, row block by row block."""
+    t = np.empty(3)
+    for i in range(12):
         for bj in range(4):
-            oi = 3 * bi
-            oj = 3 * bj
+            o = 3 * bj
+            a0 = Kloc[i, o]
+            a1 = Kloc[i, o + 1]
+            a2 = Kloc[i, o + 2]
+            for j in range(3):
+                # Kloc is consumed: it holds Kloc E^T after this pass
+                Kloc[i, o + j] = a0 * Rr[j, 0] + a1 * Rr[j, 1] + a2 * Rr[j, 2]
+    for bi in range(4):
+        o = 3 * bi
+        for j in range(12):
+            a0 = Kloc[o, j]
+            a1 = Kloc[o + 1, j]
+            a2 = Kloc[o + 2, j]
             for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for k in range(3):
-                        s += Kloc[oi + i, oj + k] * Rr[j, k]
-                    tmp[i, j] = s
+                t[i] = Rr[i, 0] * a0 + Rr[i, 1] * a1 + Rr[i, 2] * a2
             for i in range(3):
-                for j in range(3):
-                    v = Rr[i, 0] * tmp[0, j] + Rr[i, 1] * tmp[1, j] + Rr[i, 2] * tmp[2, j]
-                    if add:
-                        K_out[oi + i, oj + j] += v
-                    else:
-                        K_out[oi + i, oj + j] = v
+                if add:
+                    K_out[o + i, j] += t[i]
+                else:
+                    K_out[o + i, j] = t[i]
 
 
 @njit(cache=True)
@@ -1385,7 +1393,8 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
                     n, ne, h, am, af, beta, gamma, tol, length, maxit, full_newton, refresh,
                     scratch, out):
     """One implicit substep of one body. out: [status, iterations, residual, correction,
-    factorisations]; status 0 = converged. `refresh` False reuses the factorised matrix of
+    factorisations, eta]; status 0 = converged; eta (in and out) is the error-per-correction
+    factor rate / (1 - rate) of the last iterations, 1 when unknown. `refresh` False reuses the factorised matrix of
     the previous substep (modified Newton); it is refreshed when convergence slows, and a
     correction that grows under a stale matrix is undone and redone with a fresh one.
 
@@ -1419,6 +1428,7 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
         corr_prev = 0.0
         fresh = False
         status = 1.0
+        eta = out[5] if attempt == 0 else 1.0
         for it in range(maxit):
             set_configuration(state, work, n)
             set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
@@ -1456,7 +1466,15 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
             for i in range(n):
                 for k in range(6):
                     work[i, W_DQ + k] -= resid[i, k]
-            if corr <= tol:
+            # Stop when the error left after this correction, estimated as
+            # corr * rate / (1 - rate) from the contraction rate (measured in this substep, or
+            # the previous substep's for the first iteration; 1 when unknown), is below
+            # NEWTON_SAFETY * tol. The safety factor matters: the iterates of modified Newton
+            # approach from one side, so what is left is a bias, not noise.
+            if it >= 1:
+                rate = corr / corr_prev
+                eta = rate / (1.0 - rate) if rate < 0.5 else 1.0
+            if corr * eta <= NEWTON_SAFETY * tol:
                 set_configuration(state, work, n)
                 set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
                 status = 0.0
@@ -1469,6 +1487,7 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
     out[0] = status
     out[1] = total
     out[4] = factors
+    out[5] = eta if status == 0.0 else 1.0
 
 
 @njit(cache=True)
@@ -1477,7 +1496,7 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
     """Advance every body over [t, t + dt] with nsub[b] equal substeps. Returns the index of
     the first body that failed (its stats row says how), or -1."""
     scratch = make_scratch()
-    out = np.zeros(5)
+    out = np.zeros(6)
     Ts_all = np.empty((Rn.shape[0], 3, 3))
     for b in range(body_int.shape[0]):
         s = body_int[b, B_NODE0]
@@ -1515,6 +1534,7 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
                 return b
             initialized[b] = 1
         h = dt / nsub[b]
+        out[5] = 1.0  # no contraction estimate carried over windows: repeatable windows
         for k in range(nsub[b]):
             dynamic_substep(st, fx, ld, ep, ef, eq, rn, ts, D, U, L, pv, wk, n, ne, h, am, af,
                             beta, gamma, tol, length, maxit, full, k == 0, scratch, out)

@@ -87,8 +87,12 @@ def test_energy_bounded_without_dissipation():
     all modes excited, w_max dt ~ 1e3), 100 periods at 100 steps per period: the energy
     stays within 1e-5 of its initial value (measured 5e-7: the trapezoidal rule conserves
     the energy of the linear system exactly, what is left is the O(alpha^2) nonlinearity
-    and the Newton tolerance) and shows no trend."""
-    be = backend(elements=20, rho_inf=1.0, newton_tolerance=1e-10)
+    and the Newton tolerance) and shows no trend (measured 1e-7). Full Newton here: the
+    iterates of modified Newton approach from one side, so stopping them leaves a small
+    systematic bias that acts as damping (measured 4e-5 over the 100 periods with the
+    default reuse at 1e-12 of L, on a motion of only 3e-4 L); the test is about the
+    integrator, so it takes the Newton error out of the picture."""
+    be = backend(elements=20, rho_inf=1.0, newton_tolerance=1e-10, jacobian="newton")
     be.solve_static(tip_loads(be, force=(0.0, 0.0, 1e-3 * EI)), load_steps=1)
     e0 = be.energy("beam")["total"]
     e = run(be, T1 / 100, 10000, lambda b: b.energy("beam")["total"]) / e0 - 1.0
