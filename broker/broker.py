@@ -157,7 +157,14 @@ class Broker:
               flush=True)
 
     def _check_interfaces(self) -> None:
-        a, b = (self.members[n] for n in self.case["coupling"]["participants"])
+        names = self.case["coupling"]["participants"]
+        if len(names) == 1:
+            if self.members[names[0]].interface["bodies"]:
+                raise RunFailed(f"participant {names[0]!r} couples bodies "
+                                f"{sorted(self.members[names[0]].interface['bodies'])} but the "
+                                f"case names no second participant to provide them")
+            return
+        a, b = (self.members[n] for n in names)
         ba, bb = a.interface["bodies"], b.interface["bodies"]
         if set(ba) != set(bb):
             raise RunFailed(f"interfaces do not match: {a.name!r} couples bodies {sorted(ba)}, "
@@ -208,7 +215,9 @@ class Broker:
                                 f"or lost its connection")
             return
         try:
-            msg = decode(payload)
+            # Outputs may hold NaN on purpose (a probe with no fluid around it); the data
+            # plane between solvers is where non-finite values are refused.
+            msg = decode(payload, check_finite=False)
         except ProtocolError as e:
             print(f"cosim: warning: ignored a malformed message: {e}", file=sys.stderr)
             return

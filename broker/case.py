@@ -35,9 +35,11 @@ RUN = Table({
 })
 
 COUPLING = Table({
-    "participants": required(list, "the two participants: first proposes windows, writes "
-                             "loads and reads states (the fluid); second reads loads and "
-                             "writes states (the structure)", item=str, length=2),
+    "participants": required(list, "the participants: the first proposes windows, writes "
+                             "loads and reads states (the fluid); the second reads loads and "
+                             "writes states (the structure). One alone runs uncoupled (a "
+                             "scene without bodies)", item=str,
+                             check=lambda xs: len(xs) in (1, 2), expect="a list of 1 or 2 names"),
     "scheme": optional(str, "serial-explicit", "coupling scheme", choices=SCHEMES),
     "window": optional(float, 0.0, "fixed window size; 0 lets the first participant propose "
                        "each window (serial schemes only)", unit="s", check=non_negative,
@@ -117,7 +119,7 @@ def validate_case(raw: dict, origin: str) -> dict:
                  open_keys=lambda key, value, where: value)
     case = validate(spec, raw, "", origin)
     names = case["coupling"]["participants"]
-    if names[0] == names[1]:
+    if len(names) == 2 and names[0] == names[1]:
         raise CaseError(f"{origin}: coupling.participants names {names[0]!r} twice")
     for extra in set(case) - set(FIXED) - set(names):
         raise CaseError(f"{origin}: unknown key {extra!r}; expected one of: "

@@ -57,7 +57,7 @@ class CouplingAborted(CouplingError):
 
 @dataclass(frozen=True)
 class CouplingSettings:
-    participants: tuple[str, str]
+    participants: tuple[str, ...]
     scheme: str
     end_time: float
     window: float
@@ -210,12 +210,14 @@ class Participant:
         meta = msg.meta
         self.config = meta
         self.settings = CouplingSettings.from_meta(meta["coupling"], meta["run"])
-        first, second = self.settings.participants
-        self.role = "first" if self.name == first else "second"
-        self.peer = second if self.role == "first" else first
-        self._to_peer = self._session.declare_publisher(
-            self.keys.data(self.peer), express=True,
-            congestion_control=zenoh.CongestionControl.BLOCK)
+        names = self.settings.participants
+        self.role = "first" if self.name == names[0] else "second"
+        # A participant alone (a scene without bodies) has no peer: windows only move time.
+        self.peer = None if len(names) == 1 else names[1] if self.role == "first" else names[0]
+        if self.peer is not None:
+            self._to_peer = self._session.declare_publisher(
+                self.keys.data(self.peer), express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK)
         return meta["section"]
 
     def write(self, body: str, data: NodalLoads | BodyState) -> None:
@@ -278,7 +280,6 @@ class Participant:
         if (start.meta or {}).get("error"):
             raise CouplingError(start.meta["error"])
         self._started = True
-        self._wait_for_peer_subscriber()
         s = self.settings
         self.t = 0.0
         self.window = 0
@@ -289,6 +290,15 @@ class Participant:
         self._read_ckpt = False
         self.not_converged_windows = 0
         self.iterations_total = 0
+        self.initial_data = {}
+        self._initial_sent = True
+        self._clock = time.perf_counter()
+        if self.peer is None:
+            if self.bodies:
+                raise CouplingError(f"{self.name}: couples bodies {sorted(self.bodies)} but the "
+                                    f"case has no second participant")
+            return
+        self._wait_for_peer_subscriber()
         # Initial data both ways: state S_0 for the first, loads F_0 for the second. The
         # first participant may compute its initial loads from S_0 (write_initial after
         # initialize); they are then sent with its first window.
@@ -382,7 +392,9 @@ class Participant:
         self._check_dt(dt)
         k, i = self.window, self.iteration
         residual, converged, limit_hit = 0.0, True, False
-        if self.role == "first":
+        if self.peer is None:
+            pass
+        elif self.role == "first":
             if not self._initial_sent:
                 self._send_initial_loads()
             self._send_bodies(k, i, self.t, dt)
@@ -415,7 +427,7 @@ class Participant:
         self._records = {}
         if self.role == "second":
             self._out = {}
-            if self.is_coupling_ongoing():
+            if self.peer is not None and self.is_coupling_ongoing():
                 if self.settings.scheme == "parallel-explicit":
                     self._in = self._receive_bodies(k, 0)
                 else:

@@ -34,8 +34,10 @@ def test_the_shipped_case_is_valid():
      "mass2.bodies.mass2.mass must be positive"),
     (("backend = \"mass\"", "backend = \"nonsense\""), "mass2.backend must be"),
     (("node = \"oscillator\"", "node = \"weather\""), "mass1.node must be one of"),
+    (("participants = [\"mass1\", \"mass2\"]", "participants = []"),
+     "coupling.participants must be a list of 1 or 2 names"),
     (("participants = [\"mass1\", \"mass2\"]", "participants = [\"mass1\"]"),
-     "coupling.participants must have 2 items"),
+     "unknown key 'mass2'"),
 ])
 def test_defects_name_the_file_and_key(tmp_path, edit, words):
     old, new = edit
