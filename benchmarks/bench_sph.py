@@ -186,7 +186,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2, help="largest thread count to run")
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--only", default="", help="comma list: compile,sizes,3d,features,sweep,t2")
+    ap.add_argument("--only", default="", help="comma list: compile,sizes,3d,features,sweep,t2,scaling")
     ap.add_argument("--worker")
     ap.add_argument("spec", nargs="?")
     a = ap.parse_args()
@@ -268,6 +268,19 @@ def main():
                            "steps": steps2, "name": "dsph21k"}, threads=2, layer="workqueue")
         th["3d_dsph_t2"] = run_worker("throughput", {"scene": "dam_break_3d_dsph",
                                                      "steps": steps3, "name": "3d"}, threads=2)
+    if "scaling" in only and a.threads >= 2:
+        # a short back-to-back 1 vs 2 thread check (workqueue layer, the package default),
+        # for a quiet moment on the shared machine: same sitting, so the ratio means something
+        print("thread scaling check (back to back):")
+        sc_res = {}
+        for name, scene, args, steps in [("3d_dsph", "dam_break_3d_dsph", {}, 30),
+                                         ("2d_dsph21k", "dam_break_2d_dsph",
+                                          {"dp": 0.01, "layers": 1}, 150)]:
+            spec = {"scene": scene, "args": args, "steps": steps, "name": name}
+            r1 = run_worker("throughput", spec, threads=1)
+            r2 = run_worker("throughput", spec, threads=2, layer="workqueue")
+            sc_res[name] = {"t1": r1, "t2": r2, "speedup": r2["rate"] / r1["rate"]}
+        res["scaling_check"] = sc_res
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=1))
     report(res)
@@ -307,6 +320,16 @@ def report(res):
             L += ["Linear scaling (1 thread, 2-D): time per particle-step "
                   + ", ".join(f"{p * 1e9:.0f} ns at {r['particles']}" for p, r in zip(per, sz))
                   + f"; max/min = {max(per) / min(per):.2f} (1.00 = exactly linear).", ""]
+    if "scaling_check" in res:
+        L += ["## Thread scaling, back to back (workqueue layer)", "",
+              "| case | particles | 1 thread | 2 threads | speedup | anchor 2 threads | ratio |",
+              "|---|---|---|---|---|---|---|"]
+        for k, c in res["scaling_check"].items():
+            a = ANCHORS["dualsphysics_3d" if k.startswith("3d") else "dualsphysics_2d"]["2"]
+            L.append(f"| {k} | {c['t1']['particles']} | {c['t1']['rate']:.3g} | "
+                     f"{c['t2']['rate']:.3g} | {c['speedup']:.2f} | {a:.3g} | "
+                     f"{c['t2']['rate'] / a:.2f}x |")
+        L.append("")
     if "compile" in res:
         L += ["## JIT compile time (apart from the run)", "", "| scene | features | cold cache | cached |",
               "|---|---|---|---|"]

@@ -94,9 +94,13 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel):
     DDT = ddt
     SPS = visc == VISC_LAMINAR_SPS
     PX, PY, PZ = bool(px), bool(py), bool(pz)
+    # Numba's cache keys a closure on its code and captured values, not on the jit options:
+    # the body must capture PARALLEL, or the serial and parallel builds share one cache entry
+    PARALLEL = bool(parallel)
 
     @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH)
     def interact(S, kind, cellid, cstart, ng, lg, par, seg, A, tau, gv):
+        _parallel_build = PARALLEL  # noqa: F841 (see above)
         nx = ng[0]
         ny = ng[1]
         nz = ng[2]

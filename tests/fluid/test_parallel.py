@@ -23,8 +23,13 @@ s = FluidSolver(dam_break_2d(res=10, threads={threads}))
 assert s.features.parallel == ({threads} > 1)
 for _ in range(60):
     s.step(s.stable_dt())
+import numba
+try:
+    layer = numba.threading_layer()  # raises unless a parallel region really ran
+except ValueError:
+    layer = None
 print(json.dumps({{"x": s.fluid_positions().tolist(), "rho": s.fluid_density().tolist(),
-                  "t": s.time}}))
+                  "t": s.time, "layer": layer}}))
 """
 
 
@@ -38,6 +43,8 @@ def run(threads):
 
 def test_two_threads_bit_identical_to_serial():
     serial, parallel = run(1), run(2)
+    # the 2-thread run really ran parallel regions (a cached serial build would not)
+    assert serial["layer"] is None and parallel["layer"] is not None
     # exact equality, not a tolerance: any race or order dependence would show here
     assert serial["t"] == parallel["t"]
     assert np.array_equal(serial["x"], parallel["x"])
