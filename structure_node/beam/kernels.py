@@ -86,7 +86,7 @@ W_AUX = 43   # section-frame quaternion (4) and width axis (3) of each node, res
 WORK_COLUMNS = 50
 
 # Contraction |dx_k| / |dx_(k-1)| above which a reused (modified-Newton) matrix is refreshed.
-REFRESH_CONTRACTION = 0.25
+REFRESH_CONTRACTION = 0.5
 # Newton stops when the estimated remaining error is below NEWTON_SAFETY * tolerance.
 NEWTON_SAFETY = 0.1
 
