@@ -217,3 +217,26 @@ def test_two_runs_at_once_do_not_cross_talk(tmp_path):
         assert np.abs(got - ref).max() < 1e-8
         assert got.shape[0] == 200
     assert len({h5py.File(tmp_path / n / "results.h5", "r").attrs["run_id"] for n in "ab"}) == 2
+
+
+def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
+    out = tmp_path / "run"
+    launcher = _start_long_run(out)
+    try:
+        _wait_running(out, launcher)
+        kids = _children(launcher.pid)
+        assert len(kids) == 3, kids
+        sent = time.monotonic()
+        launcher.send_signal(signal.SIGINT)        # what a terminal's Ctrl-C sends
+        _, stderr = launcher.communicate(timeout=30)
+        elapsed = time.monotonic() - sent
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 130
+    assert "interrupted" in stderr.strip().splitlines()[-1]
+    assert elapsed < DEADLINE_S
+    assert not any(Path(f"/proc/{pid}").exists() for pid in kids)
+    with h5py.File(out / "results.h5", "r") as f:           # closed properly: opens plainly
+        assert read_status(f).startswith("interrupted")
+        assert f["coupling/mass1/window"].shape[0] > 50
