@@ -70,24 +70,36 @@ def _wait_running(out: Path, launcher: subprocess.Popen, timeout=30.0) -> None:
     raise AssertionError("the run did not get going")
 
 
-@pytest.mark.parametrize("victim", ["broker", "mass1", "mass2"])
-def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
-    out = tmp_path / "run"
+def _signal_mid_run(out: Path, pick_and_send) -> tuple[subprocess.Popen, str, float, dict]:
+    """Start a long run, let it get going, call pick_and_send(launcher, children) and time
+    how long the launcher takes to exit after it. Returns (launcher, stderr, s, children)."""
     launcher = _start_long_run(out)
     try:
         _wait_running(out, launcher)
         kids = _children(launcher.pid)
-        target = [pid for pid, cmd in kids.items()
-                  if (f" {victim} " in cmd and victim == "broker" and "broker.cli broker" in cmd)
-                  or f"--name {victim} " in cmd]
-        assert len(target) == 1, kids
-        killed_at = time.monotonic()
-        os.kill(target[0], signal.SIGKILL)
+        sent = time.monotonic()
+        pick_and_send(launcher, kids)
         _, stderr = launcher.communicate(timeout=30)
-        elapsed = time.monotonic() - killed_at
+        elapsed = time.monotonic() - sent
     finally:
         if launcher.poll() is None:
             launcher.kill()
+    print(f"launcher exited {elapsed:.2f} s after the signal")
+    return launcher, stderr, elapsed, kids
+
+
+@pytest.mark.parametrize("victim", ["broker", "mass1", "mass2"])
+def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
+    out = tmp_path / "run"
+
+    def kill_victim(launcher, kids):
+        target = [pid for pid, cmd in kids.items()
+                  if (victim == "broker" and "broker.cli broker" in cmd)
+                  or f"--name {victim} " in cmd]
+        assert len(target) == 1, kids
+        os.kill(target[0], signal.SIGKILL)
+
+    launcher, stderr, elapsed, _ = _signal_mid_run(out, kill_victim)
     assert launcher.returncode == 1
     assert elapsed < DEADLINE_S, f"took {elapsed:.1f} s"
     last = stderr.strip().splitlines()[-1]
@@ -221,18 +233,12 @@ def test_two_runs_at_once_do_not_cross_talk(tmp_path):
 
 def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
     out = tmp_path / "run"
-    launcher = _start_long_run(out)
-    try:
-        _wait_running(out, launcher)
-        kids = _children(launcher.pid)
+
+    def ctrl_c(launcher, kids):
         assert len(kids) == 3, kids
-        sent = time.monotonic()
         launcher.send_signal(signal.SIGINT)        # what a terminal's Ctrl-C sends
-        _, stderr = launcher.communicate(timeout=30)
-        elapsed = time.monotonic() - sent
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
+
+    launcher, stderr, elapsed, kids = _signal_mid_run(out, ctrl_c)
     assert launcher.returncode == 130
     assert "interrupted" in stderr.strip().splitlines()[-1]
     assert elapsed < DEADLINE_S
