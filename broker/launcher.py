@@ -125,6 +125,17 @@ class Launcher:
             return 0, ""
         return 1, self._cause(codes, first_failure)
 
+    def warnings(self) -> list[str]:
+        """Every `cosim: warning:` line the processes logged, so none stays hidden in a log."""
+        found = []
+        for log in self.logs.values():
+            try:
+                found += [l for l in log.read_text(errors="replace").splitlines()
+                          if l.startswith("cosim: warning:")]
+            except OSError:
+                pass
+        return found
+
     def _write_process_table(self, codes: dict[str, int]) -> None:
         """<out>/processes.json: how each process ended, for post-mortems and tests."""
         table = {n: {"node": self.nodes[n], "pid": self.procs[n].pid, "returncode": rc,
@@ -188,6 +199,8 @@ def run(case_path: str, case: dict, overrides: list[str], out_dir: str | None) -
     launcher.start()
     code, cause = launcher.wait()
     wall = time.monotonic() - started
+    for line in launcher.warnings():
+        print(line, file=sys.stderr, flush=True)
     if code == 0:
         print(f"cosim: done in {wall:.1f} s; results in {out / 'results.h5'}", flush=True)
     else:

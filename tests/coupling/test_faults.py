@@ -246,3 +246,27 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
     with h5py.File(out / "results.h5", "r") as f:           # closed properly: opens plainly
         assert read_status(f).startswith("interrupted")
         assert f["coupling/mass1/window"].shape[0] > 50
+
+
+def test_incompatible_interfaces_are_refused_before_the_first_window(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out", str(tmp_path),
+         "--set", "mass1.partner=other"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "interfaces do not match" in last and "'other'" in last and "'mass2'" in last, last
+
+
+def test_run_through_an_external_router(tmp_path):
+    """network.router: the broker and both participants join a router they do not own."""
+    import zenoh
+    from protocol.session import open_session, session_config
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_session(session_config("router", listen=[ep]))
+    try:
+        r = run_oscillator(tmp_path, f"network.router={ep}", "run.end_time=0.2")
+    finally:
+        router.close()
+    ref = monolithic_trapezoid(r["dt"])
+    assert np.abs(np.column_stack([r["u1"], r["u2"]]) - ref[:, :2]).max() < 1e-8
+    del zenoh

@@ -94,3 +94,26 @@ def test_implicit_trapezoid_conserves_energy_over_ten_periods(tmp_path):
           f"{drift_explicit:.2e}")
     assert drift < 1e-9
     assert drift_explicit > 100 * drift
+
+
+def test_iteration_limit_stops_the_run_by_default(tmp_path):
+    from .conftest import cosim, OSCILLATOR
+    proc = cosim("run", OSCILLATOR, "--out", tmp_path, "--set", "coupling.max_iterations=2",
+                 "--set", "coupling.acceleration=constant", "--set", "coupling.relaxation=0.1")
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "window 0" in last and "did not converge in 2 iterations" in last, last
+
+
+def test_iteration_limit_with_warn_is_reported_never_silent(tmp_path):
+    from .conftest import cosim, OSCILLATOR
+    import h5py
+    proc = cosim("run", OSCILLATOR, "--out", tmp_path, "--set", "coupling.max_iterations=2",
+                 "--set", "coupling.acceleration=constant", "--set", "coupling.relaxation=0.1",
+                 "--set", "coupling.on_max_iterations=warn", "--set", "run.end_time=0.1")
+    assert proc.returncode == 0, proc.stderr
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        converged = f["coupling/mass2/converged"][:]
+        its = f["coupling/mass2/iterations"][:]
+    assert converged.size == 10 and not converged.any() and (its == 2).all()
+    assert "10 window(s) reached coupling.max_iterations" in proc.stderr
