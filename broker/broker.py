@@ -187,7 +187,7 @@ class Broker:
                 last_print = now
                 self._progress(end)
         self._progress(end)
-        bad = sum(m.not_converged for m in self.members.values())
+        bad = max(m.not_converged for m in self.members.values())  # both sides count them
         if bad:
             print(f"cosim: warning: {bad} window(s) reached coupling.max_iterations without "
                   f"converging (see coupling/*/converged in results.h5)", file=sys.stderr,
