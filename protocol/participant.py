@@ -40,8 +40,8 @@ import zenoh
 from . import __version__
 from .acceleration import make_accelerator
 from .data import LOAD_FIELDS, STATE_FIELDS, BodyState, NodalLoads
-from .messages import (FLAG_CONVERGED, FLAG_ITERATE, FLAG_NOT_CONVERGED, Message, MsgType,
-                       ProtocolError, decode, encode, expect)
+from .messages import (FLAG_CONVERGED, FLAG_ITERATE, FLAG_NOT_CONVERGED, PROTOCOL_VERSION,
+                       Message, MsgType, ProtocolError, decode, encode, expect)
 from .session import Keys, check_name, open_session, session_config
 
 _POLL = 0.05  # s between checks of the abort flag while blocked
@@ -158,34 +158,34 @@ class Participant:
         if self._abort_reason is not None:
             raise CouplingAborted(self._abort_reason)
 
-    def _wait(self, q: queue.SimpleQueue, timeout: float | None, what: str):
-        deadline = None if timeout is None else time.monotonic() + timeout
+    def _wait_data(self) -> bytes:
+        """The next data message; no time limit (the peer may compute for long), but the
+        wait ends at once if the run is aborted or the peer or the broker disappears."""
         while True:
             self._check_abort()
             try:
-                return q.get(timeout=_POLL)
+                return self._data.get(timeout=_POLL)
             except queue.Empty:
-                if deadline is not None and time.monotonic() > deadline:
-                    raise CouplingError(f"{self.name}: timed out after {timeout:.0f} s "
-                                        f"waiting for {what}") from None
+                pass
 
-    def _wait_control(self, types: tuple[MsgType, ...], timeout: float | None, what: str,
+    def _wait_control(self, types: tuple[MsgType, ...], timeout: float, what: str,
                       resend=None) -> Message:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        last = 0.0
+        """The next control message of one of `types`, resending `resend` every 0.5 s
+        (a JOIN sent before the broker is up is simply lost)."""
+        deadline = time.monotonic() + timeout
+        last_sent = -math.inf
         while True:
-            if resend is not None and time.monotonic() - last > 0.5:
+            self._check_abort()
+            now = time.monotonic()
+            if now > deadline:
+                raise CouplingError(f"{self.name}: timed out after {timeout:.0f} s waiting for "
+                                    f"{what}")
+            if resend is not None and now - last_sent > 0.5:
                 resend()
-                last = time.monotonic()
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                last_sent = now
             try:
-                msg = self._wait(self._ctl, min(0.5, left) if left is not None else 0.5, what)
-            except CouplingError as e:
-                if isinstance(e, CouplingAborted):
-                    raise
-                if deadline is not None and time.monotonic() >= deadline:
-                    raise CouplingError(f"{self.name}: timed out after {timeout:.0f} s "
-                                        f"waiting for {what}") from None
+                msg = self._ctl.get(timeout=_POLL)
+            except queue.Empty:
                 continue
             if msg.type in types:
                 return msg
@@ -199,7 +199,7 @@ class Participant:
     # ---------------------------------------------------------------- set-up
     def join(self) -> dict:
         """Announce this participant and wait for its case section; returns the section."""
-        join = self._control(MsgType.JOIN, {"node": self.node, "protocol_version": 1,
+        join = self._control(MsgType.JOIN, {"node": self.node, "protocol_version": PROTOCOL_VERSION,
                                             "software_version": __version__,
                                             "host": socket.gethostname(), "pid": os.getpid()})
         msg = self._wait_control((MsgType.CONFIG,), self.join_timeout,
@@ -518,7 +518,7 @@ class Participant:
 
     def _receive_bodies(self, k, i) -> dict[str, dict[str, np.ndarray]]:
         mtype = MsgType.STATE if self.role == "first" else MsgType.LOADS
-        raw = self._wait(self._data, None, f"{mtype.name} from {self.peer!r}")
+        raw = self._wait_data()
         try:
             msg = expect(decode(raw), run_id=self.run_id, types=mtype, sender=self.peer,
                          window=k, iteration=i, shapes=self._in_wire_shapes)
