@@ -1,0 +1,1 @@
+"""Examples that run as they are (and are tested): start from these to plug in your own model."""
