@@ -88,7 +88,7 @@ def kernel_call(be, dt):
     def call():
         kn.advance_bodies(0.0, dt, nsub, be._state, be._fixed, be._loads, be._eprop,
                           be._eframe, be._eqline, be._body_int, be._body_real,
-                          be._initialized, be._blocks, be._piv, be._work, be._rot, be.stats)
+                          be._initialized, be._memory, be._blocks, be._piv, be._work, be._rot, be.stats)
     return call
 
 

@@ -107,6 +107,13 @@ def encode(msg: Message) -> bytes:
     return b"".join(parts)
 
 
+def _quiet_sum(a: np.ndarray) -> float:
+    # A finite sum proves every entry finite (the cheap path); only a non-finite sum, which
+    # overflow can also cause, needs the entry-by-entry look. Overflow is not an error here.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.add.reduce(a, axis=None)) if a.size else 0.0
+
+
 def decode(buf: bytes | memoryview, *, check_finite: bool = True) -> Message:
     """Parse and structurally validate a message; raise ProtocolError on any defect."""
     buf = memoryview(buf)
@@ -162,17 +169,13 @@ def decode(buf: bytes | memoryview, *, check_finite: bool = True) -> Message:
         shape = struct.unpack_from(f"<{ndim}I", buf, pos)
         pos += 4 * ndim
         pos += (-pos) % 8
-        count = int(np.prod(shape, dtype=np.int64)) if ndim else 1
+        count = math.prod(shape)  # 1 for a scalar (ndim 0)
         nbytes = 8 * count
         if pos + nbytes > n:
             raise ProtocolError(f"array {name!r} of shape {shape} needs {nbytes} bytes, "
                                 f"only {n - pos} left")
         a = np.frombuffer(buf, dtype="<f8", count=count, offset=pos).reshape(shape)
-        # A finite sum proves every entry finite (the cheap path); only a non-finite sum,
-        # which overflow can also cause, needs the entry-by-entry look.
-        with np.errstate(over="ignore", invalid="ignore"):
-            suspicious = check_finite and not math.isfinite(a.sum())
-        if suspicious and not np.isfinite(a).all():
+        if check_finite and not math.isfinite(_quiet_sum(a)) and not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ProtocolError(f"array {name!r} holds a non-finite value at index "
                                 f"{tuple(int(i) for i in bad)}")
