@@ -57,6 +57,9 @@ class BeamBackend(StructureBackend):
         self._body_int = np.zeros((nb, kn.BODY_INT_COLUMNS), np.int64)
         self._body_real = np.zeros((nb, kn.BODY_REAL_COLUMNS))
         self._initialized = np.zeros(nb, np.int64)
+        # (substep of the factorised matrix held in _blocks, 0 = none; Newton error factor)
+        self._memory = np.zeros((nb, 2))
+        self._memory[:, 1] = 1.0
         self._blocks = np.zeros((n_total, 3, 6, 6))
         self._piv = np.zeros((n_total, 6), np.int64)
         self._work = np.zeros((n_total, kn.WORK_COLUMNS))
@@ -136,18 +139,22 @@ class BeamBackend(StructureBackend):
         failed = kn.advance_bodies(float(t), float(dt), nsub, self._state, self._fixed,
                                    self._loads, self._eprop, self._eframe, self._eqline,
                                    self._body_int, self._body_real, self._initialized,
-                                   self._blocks, self._piv, self._work, self._rot, self.stats)
+                                   self._memory, self._blocks, self._piv, self._work, self._rot,
+                                   self.stats)
         if failed >= 0:
             self._raise(failed, t, dt, nsub[failed])
         self.time = t + dt
 
     def save_state(self):
-        return (self._state.copy(), self._initialized.copy(), self.time)
+        """Array copies of everything the next advance depends on (the nodal state and the
+        Newton bookkeeping), so repeating a window after restore_state is bit-identical."""
+        return (self._state.copy(), self._initialized.copy(), self._memory.copy(), self.time)
 
     def restore_state(self, token) -> None:
-        state, initialized, time = token
+        state, initialized, memory, time = token
         np.copyto(self._state, state)
         np.copyto(self._initialized, initialized)
+        np.copyto(self._memory, memory)
         self.time = time
 
     def finalize(self) -> None:
@@ -202,6 +209,7 @@ class BeamBackend(StructureBackend):
         fixed = self._fixed[self.node_start[b]:self.node_start[b] + len(rows)] > 0.5
         rows[:, kn.S_V:kn.S_V + 6][fixed] = 0.0
         self._initialized[b] = 0
+        self._memory[b] = (0.0, 1.0)
 
     def solve_static(self, loads: dict[str, NodalLoads] | None = None,
                      line_loads: dict[str, tuple] | None = None, load_steps: int = 10,
@@ -253,6 +261,7 @@ class BeamBackend(StructureBackend):
                 step *= 0.5
             st[:, kn.S_V:] = 0.0
             self._initialized[b] = 0
+            self._memory[b] = (0.0, 1.0)  # the static solve overwrote the factorised matrix
             iterations[name] = total
         return iterations
 

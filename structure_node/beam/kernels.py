@@ -86,7 +86,7 @@ W_AUX = 43   # section-frame quaternion (4) and width axis (3) of each node, res
 WORK_COLUMNS = 50
 
 # Contraction |dx_k| / |dx_(k-1)| above which a reused (modified-Newton) matrix is refreshed.
-REFRESH_CONTRACTION = 0.5
+REFRESH_CONTRACTION = 0.25
 # Newton stops when the estimated remaining error is below NEWTON_SAFETY * tolerance.
 NEWTON_SAFETY = 0.1
 
@@ -1394,8 +1394,9 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
                     scratch, out):
     """One implicit substep of one body. out: [status, iterations, residual, correction,
     factorisations, eta]; status 0 = converged; eta (in and out) is the error-per-correction
-    factor rate / (1 - rate) of the last iterations, 1 when unknown. `refresh` False reuses the factorised matrix of
-    the previous substep (modified Newton); it is refreshed when convergence slows, and a
+    factor rate / (1 - rate) of the first two iterations of an earlier substep, used to
+    accept a first iteration; 1 when unknown. `refresh` False reuses
+    the factorised matrix of an earlier substep (modified Newton); it is refreshed when convergence slows, and a
     correction that grows under a stale matrix is undone and redone with a fresh one.
 
     Predictor: constant velocity, dq = h v_n. Extrapolating the acceleration is better for
@@ -1428,7 +1429,10 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
         corr_prev = 0.0
         fresh = False
         status = 1.0
-        eta = out[5] if attempt == 0 else 1.0
+        # eta for the first iteration: from the first contraction of an earlier substep
+        # (modified Newton only: full Newton's tail rates say nothing about a first step)
+        eta = out[5] if (attempt == 0 and not full_newton) else 1.0
+        eta_first = -1.0
         for it in range(maxit):
             set_configuration(state, work, n)
             set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
@@ -1474,6 +1478,8 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
             if it >= 1:
                 rate = corr / corr_prev
                 eta = rate / (1.0 - rate) if rate < 0.5 else 1.0
+                if it == 1:
+                    eta_first = eta
             if corr * eta <= NEWTON_SAFETY * tol:
                 set_configuration(state, work, n)
                 set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
@@ -1487,14 +1493,28 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
     out[0] = status
     out[1] = total
     out[4] = factors
-    out[5] = eta if status == 0.0 else 1.0
+    if status != 0.0 or full_newton:
+        out[5] = 1.0
+    elif eta_first >= 0.0:
+        out[5] = eta_first
+    else:
+        # accepted after one iteration on an old estimate: trust it less each time, so a
+        # second iteration soon measures the contraction again
+        out[5] = min(1.0, 2.0 * out[5])
 
 
 @njit(cache=True)
 def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body_int,
-                   body_real, initialized, blocks, piv, work, Rn, stats):
+                   body_real, initialized, memory, blocks, piv, work, Rn, stats):
     """Advance every body over [t, t + dt] with nsub[b] equal substeps. Returns the index of
-    the first body that failed (its stats row says how), or -1."""
+    the first body that failed (its stats row says how), or -1.
+
+    memory[b] = (substep of the factorised matrix in blocks, 0 if none; Newton error factor
+    eta, part of the saved state). The iteration matrix is factorised at the start of every
+    window, so a window's result depends only on the saved state, the loads and dt (a
+    repeated window is bit-identical), and again within the window when Newton slows.
+    Keeping it across windows was measured no faster: the stiff axial directions turn with
+    the blade, and a matrix a few windows old contracts too slowly."""
     scratch = make_scratch()
     out = np.zeros(6)
     Ts_all = np.empty((Rn.shape[0], 3, 3))
@@ -1533,11 +1553,17 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
                 stats[b, ST_TIME] = t
                 return b
             initialized[b] = 1
+            memory[b, 0] = 0.0  # the blocks now hold the mass matrix
         h = dt / nsub[b]
-        out[5] = 1.0  # no contraction estimate carried over windows: repeatable windows
+        out[5] = memory[b, 1] if memory[b, 0] == h else 1.0
         for k in range(nsub[b]):
             dynamic_substep(st, fx, ld, ep, ef, eq, rn, ts, D, U, L, pv, wk, n, ne, h, am, af,
-                            beta, gamma, tol, length, maxit, full, k == 0, scratch, out)
+                            beta, gamma, tol, length, maxit, full, k == 0 or memory[b, 0] != h,
+                            scratch,
+                            out)
+            if out[4] > 0.0:
+                memory[b, 0] = h
+            memory[b, 1] = out[5]
             stats[b, ST_ITERATIONS] += out[1]
             stats[b, ST_MAX_ITER] = max(stats[b, ST_MAX_ITER], out[1])
             stats[b, ST_FACTORS] += out[4]
@@ -1547,6 +1573,7 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
             if out[0] != 0.0:
                 stats[b, ST_FAILED] = out[0]
                 stats[b, ST_TIME] = t + k * h
+                memory[b, 0] = 0.0
                 return b
     return -1
 

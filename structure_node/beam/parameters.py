@@ -82,8 +82,9 @@ BEAM_BODY = Table({
                          check=lambda n: n >= 1, expect="at least 1"),
     "max_substep": optional(float, 0.0, "longest substep; 0 means no limit", unit="s",
                             check=non_negative, expect="non-negative"),
-    "newton_tolerance": optional(float, 1e-8, "largest Newton correction at convergence: "
-                                 "translations relative to length, rotations in rad",
+    "newton_tolerance": optional(float, 1e-7, "Newton stops when its estimated remaining "
+                                 "error is below 0.1 x this: translations relative to length, "
+                                 "rotations in rad",
                                  check=lambda v: 0.0 < v <= 1e-2, expect="in (0, 1e-2]"),
     "newton_max_iterations": optional(int, 25, "Newton iterations per substep before the "
                                       "step is reported as failed",
