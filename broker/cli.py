@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -118,7 +120,8 @@ def _dispatch(args, argv) -> int:
         try:
             broker = Broker(case, case_source=Path(args.case).read_text(), run_id=args.run_id,
                             out_dir=Path(args.out), listen=listen, router=args.router,
-                            command=[Path(sys.argv[0]).name, *argv])
+                            command=[os.environ.get("COSIM_LAUNCH_COMMAND") or
+                                     shlex.join(["cosim", *argv])])
         except (ConnectionError, OSError) as e:
             print(f"cosim: error: broker: {e}", file=sys.stderr)
             return 1

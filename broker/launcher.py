@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -60,7 +61,9 @@ class Launcher:
         log = self.out / "logs" / f"{name}.log"
         fh = open(log, "w")
         cmd = [sys.executable, "-m", "broker.cli", *argv]
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # The broker records the user's command line, not only its own, in the manifest.
+        env = dict(os.environ, PYTHONUNBUFFERED="1",
+                   COSIM_LAUNCH_COMMAND=shlex.join(["cosim", *sys.argv[1:]]))
         self.procs[name] = subprocess.Popen(
             cmd, stdout=None if progress_to_terminal else fh, stderr=fh,
             stdin=subprocess.DEVNULL, start_new_session=True, env=env)

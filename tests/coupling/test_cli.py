@@ -49,3 +49,36 @@ def test_help_for_each_command():
     for cmd in ("run", "broker", "fluid", "structure", "oscillator", "check", "keys"):
         proc = cosim(cmd, "--help")
         assert proc.returncode == 0 and "usage" in proc.stdout, cmd
+
+
+def test_results_file_holds_the_manifest_and_the_documented_layout(tmp_path):
+    import socket
+
+    import h5py
+
+    from broker.results import COUPLING_COLUMNS, read_status
+    from .conftest import OSCILLATOR
+    proc = cosim("run", OSCILLATOR, "--out", tmp_path, "--set", "run.end_time=0.05")
+    assert proc.returncode == 0, proc.stderr
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        m = f["manifest"].attrs
+        assert m["command"].startswith("cosim run ") and "run.end_time=0.05" in m["command"]
+        assert json.loads(m["case"])["run"]["end_time"] == 0.05
+        assert "[coupling]" in m["case_source"]
+        assert m["host"] == socket.gethostname()
+        versions = json.loads(m["versions"])
+        assert {"cosim", "numpy", "numba", "h5py", "eclipse-zenoh"} <= set(versions)
+        assert read_status(f) == "completed"
+        for who in ("mass1", "mass2"):
+            for col in COUPLING_COLUMNS:
+                assert f[f"coupling/{who}/{col}"].shape == (5,)
+        # every dataset the run wrote is named in docs/results.md
+        doc = (ROOT / "docs" / "results.md").read_text()
+        names = []
+        f.visit(lambda n: names.append(n) if isinstance(f[n], h5py.Dataset) else None)
+        for n in names:
+            generic = re.sub(r"^(coupling|bodies|participants)/[^/]+/", r"\1/<x>/", n)
+            leaf = generic.rsplit("/", 1)[-1]
+            assert f"/{leaf}`" in doc or f"`/{n}`" in doc, n
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["state"] == "completed" and status["windows"] == 5
