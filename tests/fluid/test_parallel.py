@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from fluid_node.sph import FluidSolver
 
@@ -19,7 +20,15 @@ import json, sys, numpy as np
 sys.path.insert(0, {root!r})
 from fluid_node.sph import FluidSolver
 from tests.fluid.cases import dam_break_2d
-s = FluidSolver(dam_break_2d(res=10, threads={threads}))
+from tests.fluid.test_periodic import box
+if {case!r} == "dam_break_2d":
+    s = FluidSolver(dam_break_2d(res=10, threads={threads}))
+else:  # 3-D, all axes periodic, laminar + SPS, Molteni diffusion, random motion
+    sec = box(3, "laminar_sps", "molteni", n=12)
+    sec["threads"] = {threads}
+    s = FluidSolver(sec)
+    rng = np.random.default_rng(1)
+    s.S[:s.n, 3:6] = rng.normal(0.0, 0.1, (s.n, 3))
 assert s.features.parallel == ({threads} > 1)
 for _ in range(60):
     s.step(s.stable_dt())
@@ -33,16 +42,17 @@ print(json.dumps({{"x": s.fluid_positions().tolist(), "rho": s.fluid_density().t
 """
 
 
-def run(threads):
+def run(threads, case):
     env = dict(os.environ, NUMBA_NUM_THREADS=str(max(threads, 2)))
-    r = subprocess.run([sys.executable, "-c", SCRIPT.format(root=str(ROOT), threads=threads)],
+    r = subprocess.run([sys.executable, "-c", SCRIPT.format(root=str(ROOT), threads=threads, case=case)],
                        env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_two_threads_bit_identical_to_serial():
-    serial, parallel = run(1), run(2)
+@pytest.mark.parametrize("case", ["dam_break_2d", "periodic_sps_3d"])
+def test_two_threads_bit_identical_to_serial(case):
+    serial, parallel = run(1, case), run(2, case)
     # the 2-thread run really ran parallel regions (a cached serial build would not)
     assert serial["layer"] is None and parallel["layer"] is not None
     # exact equality, not a tolerance: any race or order dependence would show here
