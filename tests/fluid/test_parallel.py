@@ -10,10 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fluid_node.sph import FluidSolver
-
-from .cases import dam_break_2d
-
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = """
 import json, sys, numpy as np
