@@ -690,6 +690,373 @@ def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK
 
 
 @njit(cache=True)
+def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale, Tsa, Tsb,
+                    cM, cC, cK, K_out, m33, GT, Ka, KB, Kloc, v12):
+    """Iteration matrix of element e (12 x 12, global, nodes a then b):
+
+        cK * K_tangent Ts + cC * beta_R * K_material + (cM + cC alpha_R) * M
+
+    K_tangent is the exact derivative of the force of element_residual with respect to the
+    nodal translations and spins (elastic part, frame rotation of the internal and inertia
+    forces, line-load end moments); the rotation columns are chained with Ts =
+    d(spin)/d(increment). Left out: the configuration dependence of the damping forces (it
+    only slows convergence, the converged answer is that of element_residual)."""
+    prop = eprop[e]
+    EA = eprop[e, P_EA]
+    Rr = m33[2]
+    vl = v12[0]
+    al = v12[1]
+    floc = v12[2]
+    fm = v12[3]
+    l0 = eprop[e, P_L0]
+    alphaR = eprop[e, P_ALPHA]
+    betaR = eprop[e, P_BETA]
+    d0 = state[b, S_X] - state[a, S_X]
+    d1 = state[b, S_X + 1] - state[a, S_X + 1]
+    d2 = state[b, S_X + 2] - state[a, S_X + 2]
+    ln = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    il = 1.0 / ln
+    r10 = d0 * il
+    r11 = d1 * il
+    r12 = d2 * il
+    q0 = 0.5 * (aux[a, 4] + aux[b, 4])
+    q1 = 0.5 * (aux[a, 5] + aux[b, 5])
+    q2 = 0.5 * (aux[a, 6] + aux[b, 6])
+    c0 = r11 * q2 - r12 * q1
+    c1 = r12 * q0 - r10 * q2
+    c2 = r10 * q1 - r11 * q0
+    ic = 1.0 / math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    r30 = c0 * ic
+    r31 = c1 * ic
+    r32 = c2 * ic
+    r20 = r31 * r12 - r32 * r11
+    r21 = r32 * r10 - r30 * r12
+    r22 = r30 * r11 - r31 * r10
+    # frame quaternion (Shepperd on the matrix with columns r1, r2, r3)
+    tr = r10 + r21 + r32
+    if tr >= r10 and tr >= r21 and tr >= r32:
+        fw = 0.5 * math.sqrt(1.0 + tr)
+        f = 0.25 / fw
+        fx = (r22 - r31) * f
+        fy = (r30 - r12) * f
+        fz = (r11 - r20) * f
+    elif r10 >= r21 and r10 >= r32:
+        fx = 0.5 * math.sqrt(1.0 + r10 - r21 - r32)
+        f = 0.25 / fx
+        fw = (r22 - r31) * f
+        fy = (r20 + r11) * f
+        fz = (r30 + r12) * f
+    elif r21 >= r32:
+        fy = 0.5 * math.sqrt(1.0 - r10 + r21 - r32)
+        f = 0.25 / fy
+        fw = (r30 - r12) * f
+        fx = (r20 + r11) * f
+        fz = (r31 + r22) * f
+    else:
+        fz = 0.5 * math.sqrt(1.0 - r10 - r21 + r32)
+        f = 0.25 / fz
+        fw = (r11 - r20) * f
+        fx = (r30 + r12) * f
+        fy = (r31 + r22) * f
+    # local nodal rotations: conj(q_frame) * q_section
+    w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[a, 0], aux[a, 1], aux[a, 2], aux[a, 3])
+    ta0, ta1, ta2 = quat_log(w, x, y, z)
+    w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[b, 0], aux[b, 1], aux[b, 2], aux[b, 3])
+    tb0, tb1, tb2 = quat_log(w, x, y, z)
+    # local components of the width axes
+    pa0 = r10 * aux[a, 4] + r11 * aux[a, 5] + r12 * aux[a, 6]
+    pa1 = r20 * aux[a, 4] + r21 * aux[a, 5] + r22 * aux[a, 6]
+    pb0 = r10 * aux[b, 4] + r11 * aux[b, 5] + r12 * aux[b, 6]
+    pb1 = r20 * aux[b, 4] + r21 * aux[b, 5] + r22 * aux[b, 6]
+    pa2 = r30 * aux[a, 4] + r31 * aux[a, 5] + r32 * aux[a, 6]
+    pb2 = r30 * aux[b, 4] + r31 * aux[b, 5] + r32 * aux[b, 6]
+    iq2 = 2.0 / (pa1 + pb1)
+    eta = 0.5 * (pa0 + pb0) * iq2
+    g02 = eta * il
+    g03 = 0.5 * pa1 * iq2
+    g04 = -0.5 * pa0 * iq2
+    g09 = 0.5 * pb1 * iq2
+    g010 = -0.5 * pb0 * iq2
+    ca, dca = tinv_coefficients(ta0 * ta0 + ta1 * ta1 + ta2 * ta2)
+    cb, dcb = tinv_coefficients(tb0 * tb0 + tb1 * tb1 + tb2 * tb2)
+    # local components of the nodal velocities (needed by both damping terms)
+    va0 = r10 * state[a, vel_col] + r11 * state[a, vel_col + 1] + r12 * state[a, vel_col + 2]
+    va1 = r20 * state[a, vel_col] + r21 * state[a, vel_col + 1] + r22 * state[a, vel_col + 2]
+    va2 = r30 * state[a, vel_col] + r31 * state[a, vel_col + 1] + r32 * state[a, vel_col + 2]
+    wa0 = r10 * state[a, vel_col + 3] + r11 * state[a, vel_col + 4] + r12 * state[a, vel_col + 5]
+    wa1 = r20 * state[a, vel_col + 3] + r21 * state[a, vel_col + 4] + r22 * state[a, vel_col + 5]
+    wa2 = r30 * state[a, vel_col + 3] + r31 * state[a, vel_col + 4] + r32 * state[a, vel_col + 5]
+    vb0 = r10 * state[b, vel_col] + r11 * state[b, vel_col + 1] + r12 * state[b, vel_col + 2]
+    vb1 = r20 * state[b, vel_col] + r21 * state[b, vel_col + 1] + r22 * state[b, vel_col + 2]
+    vb2 = r30 * state[b, vel_col] + r31 * state[b, vel_col + 1] + r32 * state[b, vel_col + 2]
+    wb0 = r10 * state[b, vel_col + 3] + r11 * state[b, vel_col + 4] + r12 * state[b, vel_col + 5]
+    wb1 = r20 * state[b, vel_col + 3] + r21 * state[b, vel_col + 4] + r22 * state[b, vel_col + 5]
+    wb2 = r30 * state[b, vel_col + 3] + r31 * state[b, vel_col + 4] + r32 * state[b, vel_col + 5]
+    ubar = ln - l0
+    ea0, ea1, ea2 = ta0, ta1, ta2
+    eb0, eb1, eb2 = tb0, tb1, tb2
+    if betaR != 0.0:
+        s0 = g02 * (va2 - vb2) + g03 * wa0 + g04 * wa1 + g09 * wb0 + g010 * wb1
+        s1 = il * (va2 - vb2)
+        s2 = il * (vb1 - va1)
+        da0, da1, da2 = tinv_apply(ta0, ta1, ta2, ca, -1.0, wa0 - s0, wa1 - s1, wa2 - s2)
+        db0, db1, db2 = tinv_apply(tb0, tb1, tb2, cb, -1.0, wb0 - s0, wb1 - s1, wb2 - s2)
+        ubar += betaR * (vb0 - va0)
+        ea0 += betaR * da0
+        ea1 += betaR * da1
+        ea2 += betaR * da2
+        eb0 += betaR * db0
+        eb1 += betaR * db1
+        eb2 += betaR * db2
+    N = eprop[e, P_EA] / l0 * ubar
+    gj = eprop[e, P_GJ] / l0
+    k2 = eprop[e, P_EI2] / l0
+    k3 = eprop[e, P_EI3] / l0
+    ma0 = gj * (ea0 - eb0)
+    ma1 = k2 * (4.0 * ea1 + 2.0 * eb1)
+    ma2 = k3 * (4.0 * ea2 + 2.0 * eb2)
+    mb0 = -ma0
+    mb1 = k2 * (2.0 * ea1 + 4.0 * eb1)
+    mb2 = k3 * (2.0 * ea2 + 4.0 * eb2)
+    mA0, mA1, mA2 = tinv_apply(ta0, ta1, ta2, ca, 1.0, ma0, ma1, ma2)
+    mB0, mB1, mB2 = tinv_apply(tb0, tb1, tb2, cb, 1.0, mb0, mb1, mb2)
+    ms0 = mA0 + mB0
+    ms1 = mA1 + mB1
+    ms2 = mA2 + mB2
+    # f_local = r N + [0; mA; 0; mB] - G ms  (G^T rows: see element_eval)
+    fa0 = -N
+    fa1 = ms2 * il
+    fa2 = -(g02 * ms0 + il * ms1)
+    fb0 = N
+    fb1 = -ms2 * il
+    fb2 = g02 * ms0 + il * ms1
+    na0 = mA0 - g03 * ms0
+    na1 = mA1 - g04 * ms0
+    na2 = mA2
+    nb0 = mB0 - g09 * ms0
+    nb1 = mB1 - g010 * ms0
+    nb2 = mB2
+    floc[0] = fa0
+    floc[1] = fa1
+    floc[2] = fa2
+    floc[3] = na0
+    floc[4] = na1
+    floc[5] = na2
+    floc[6] = fb0
+    floc[7] = fb1
+    floc[8] = fb2
+    floc[9] = nb0
+    floc[10] = nb1
+    floc[11] = nb2
+    # inertia and mass-proportional damping, element frame
+    A0 = r10 * state[a, acc_col] + r11 * state[a, acc_col + 1] + r12 * state[a, acc_col + 2]
+    A1 = r20 * state[a, acc_col] + r21 * state[a, acc_col + 1] + r22 * state[a, acc_col + 2]
+    A2 = r30 * state[a, acc_col] + r31 * state[a, acc_col + 1] + r32 * state[a, acc_col + 2]
+    A3 = r10 * state[a, acc_col + 3] + r11 * state[a, acc_col + 4] + r12 * state[a, acc_col + 5]
+    A4 = r20 * state[a, acc_col + 3] + r21 * state[a, acc_col + 4] + r22 * state[a, acc_col + 5]
+    A5 = r30 * state[a, acc_col + 3] + r31 * state[a, acc_col + 4] + r32 * state[a, acc_col + 5]
+    A6 = r10 * state[b, acc_col] + r11 * state[b, acc_col + 1] + r12 * state[b, acc_col + 2]
+    A7 = r20 * state[b, acc_col] + r21 * state[b, acc_col + 1] + r22 * state[b, acc_col + 2]
+    A8 = r30 * state[b, acc_col] + r31 * state[b, acc_col + 1] + r32 * state[b, acc_col + 2]
+    A9 = r10 * state[b, acc_col + 3] + r11 * state[b, acc_col + 4] + r12 * state[b, acc_col + 5]
+    A10 = r20 * state[b, acc_col + 3] + r21 * state[b, acc_col + 4] + r22 * state[b, acc_col + 5]
+    A11 = r30 * state[b, acc_col + 3] + r31 * state[b, acc_col + 4] + r32 * state[b, acc_col + 5]
+    if alphaR != 0.0:
+        A0 += alphaR * va0
+        A1 += alphaR * va1
+        A2 += alphaR * va2
+        A3 += alphaR * wa0
+        A4 += alphaR * wa1
+        A5 += alphaR * wa2
+        A6 += alphaR * vb0
+        A7 += alphaR * vb1
+        A8 += alphaR * vb2
+        A9 += alphaR * wb0
+        A10 += alphaR * wb1
+        A11 += alphaR * wb2
+    al[0] = A0
+    al[1] = A1
+    al[2] = A2
+    al[3] = A3
+    al[4] = A4
+    al[5] = A5
+    al[6] = A6
+    al[7] = A7
+    al[8] = A8
+    al[9] = A9
+    al[10] = A10
+    al[11] = A11
+    local_mass_times(prop, al, fm)
+    Rr[0, 0] = r10
+    Rr[1, 0] = r11
+    Rr[2, 0] = r12
+    Rr[0, 1] = r20
+    Rr[1, 1] = r21
+    Rr[2, 1] = r22
+    Rr[0, 2] = r30
+    Rr[1, 2] = r31
+    Rr[2, 2] = r32
+    qb2 = 0.5 * (pa1 + pb1)
+    ea1 = pa0 / qb2
+    ea2 = pa1 / qb2
+    eb1 = pb0 / qb2
+    eb2 = pb1 / qb2
+    for i in range(3):
+        for j in range(12):
+            GT[i, j] = 0.0
+    GT[0, 2] = g02
+    GT[0, 3] = g03
+    GT[0, 4] = g04
+    GT[0, 8] = -g02
+    GT[0, 9] = g09
+    GT[0, 10] = g010
+    GT[1, 2] = il
+    GT[1, 8] = -il
+    GT[2, 1] = -il
+    GT[2, 7] = il
+    g0 = line_scale * eqline[e, 0]
+    g1 = line_scale * eqline[e, 1]
+    g2 = line_scale * eqline[e, 2]
+    ml = l0 * l0 / 12.0
+    # ---- built in the element frame and rotated once ----
+    # Configuration part (derivative with respect to the nodal translations and spins) and
+    # rate part (through the velocities and accelerations) are summed after the rotation
+    # columns of the configuration part are chained with d(spin)/d(increment) = Ts.
+    TIa = m33[5]
+    TIb = m33[6]
+    tmp = m33[7]
+    tinv_matrix(ta0, ta1, ta2, ca, TIa)
+    tinv_matrix(tb0, tb1, tb2, cb, TIb)
+    material_ka(Ka, cK, EA / l0, gj, k2, k3, TIa, TIb)
+    if cK != 0.0:
+        Kh = m33[8]
+        kh_matrix(ta0, ta1, ta2, ma0, ma1, ma2, ca, dca, TIa, tmp, Kh)
+        for i in range(3):
+            for j in range(3):
+                Ka[1 + i, 1 + j] += cK * Kh[i, j]
+        kh_matrix(tb0, tb1, tb2, mb0, mb1, mb2, cb, dcb, TIb, tmp, Kh)
+        for i in range(3):
+            for j in range(3):
+                Ka[4 + i, 4 + j] += cK * Kh[i, j]
+    btkb(GT, Ka, KB, Kloc, False)
+    if cK != 0.0:
+        # -Q G^T: internal and inertia forces turn with the frame, Q = [S(n_1); ...; S(n_4)].
+        for blk in range(4):
+            o = 3 * blk
+            n0 = floc[o] + fm[o]
+            n1 = floc[o + 1] + fm[o + 1]
+            n2 = floc[o + 2] + fm[o + 2]
+            for j in range(12):
+                Kloc[o, j] -= cK * (-n2 * GT[1, j] + n1 * GT[2, j])
+                Kloc[o + 1, j] -= cK * (n2 * GT[0, j] - n0 * GT[2, j])
+                Kloc[o + 2, j] -= cK * (-n1 * GT[0, j] + n0 * GT[1, j])
+        # Z: variation of G at fixed moments. Needs the gradients of the local width axes:
+        # d p_bar = S(p_bar) (G^T - Sel) d_local.
+        dpa = v12[4:7]
+        dpb = v12[7:10]
+        for j in range(12):
+            g0j = GT[0, j]
+            g1j = GT[1, j]
+            g2j = GT[2, j]
+            # S(p) g = p x g
+            dpa[0, j] = pa1 * g2j - pa2 * g1j
+            dpa[1, j] = pa2 * g0j - pa0 * g2j
+            dpa[2, j] = pa0 * g1j - pa1 * g0j
+            dpb[0, j] = pb1 * g2j - pb2 * g1j
+            dpb[1, j] = pb2 * g0j - pb0 * g2j
+            dpb[2, j] = pb0 * g1j - pb1 * g0j
+        # - S(p) Sel
+        dpa[0, 4] -= -pa2
+        dpa[0, 5] -= pa1
+        dpa[1, 3] -= pa2
+        dpa[1, 5] -= -pa0
+        dpa[2, 3] -= -pa1
+        dpa[2, 4] -= pa0
+        dpb[0, 10] -= -pb2
+        dpb[0, 11] -= pb1
+        dpb[1, 9] -= pb2
+        dpb[1, 11] -= -pb0
+        dpb[2, 9] -= -pb1
+        dpb[2, 10] -= pb0
+        il2 = il * il
+        for j in range(12):
+            dq0 = 0.5 * (dpa[0, j] + dpb[0, j])
+            dq1 = 0.5 * (dpa[1, j] + dpb[1, j])
+            deta = (dq0 - eta * dq1) / qb2
+            dea1 = (dpa[0, j] - ea1 * dq1) / qb2
+            dea2 = (dpa[1, j] - ea2 * dq1) / qb2
+            deb1 = (dpb[0, j] - eb1 * dq1) / qb2
+            deb2 = (dpb[1, j] - eb2 * dq1) / qb2
+            # d(1/ln) = -r . d / ln^2 with r = (-e1, 0, e1, 0)
+            dinv = 0.0
+            if j == 0:
+                dinv = il2
+            elif j == 6:
+                dinv = -il2
+            z2 = ms0 * (deta * il + eta * dinv) + ms1 * dinv
+            Kloc[2, j] -= cK * z2
+            Kloc[8, j] += cK * z2
+            Kloc[3, j] -= cK * ms0 * 0.5 * dea2
+            Kloc[4, j] += cK * ms0 * 0.5 * dea1
+            Kloc[9, j] -= cK * ms0 * 0.5 * deb2
+            Kloc[10, j] += cK * ms0 * 0.5 * deb1
+            Kloc[1, j] += cK * ms2 * dinv
+            Kloc[7, j] -= cK * ms2 * dinv
+        # E M_l d(E^T a) = E (M_l A_bar) G^T with A_bar = [S(a_1); ...; S(a_4)] of the local
+        # accelerations (plus alpha_R velocities).
+        sa = v12[8]
+        msa = v12[9]
+        for c in range(3):
+            for blk in range(4):
+                o = 3 * blk
+                a0 = al[o]
+                a1 = al[o + 1]
+                a2 = al[o + 2]
+                if c == 0:
+                    sa[o] = 0.0
+                    sa[o + 1] = a2
+                    sa[o + 2] = -a1
+                elif c == 1:
+                    sa[o] = -a2
+                    sa[o + 1] = 0.0
+                    sa[o + 2] = a0
+                else:
+                    sa[o] = a1
+                    sa[o + 1] = -a0
+                    sa[o + 2] = 0.0
+            local_mass_times(prop, sa, msa)
+            for j in range(12):
+                g = cK * GT[c, j]
+                for i in range(12):
+                    Kloc[i, j] += msa[i] * g
+        # Line-load end moments follow the chord: d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T)
+        # / ln, in the element frame S(q_bar) diag(0, 1, 1) / ln.
+        ql0 = Rr[0, 0] * g0 + Rr[1, 0] * g1 + Rr[2, 0] * g2
+        ql1 = Rr[0, 1] * g0 + Rr[1, 1] * g1 + Rr[2, 1] * g2
+        ql2 = Rr[0, 2] * g0 + Rr[1, 2] * g1 + Rr[2, 2] * g2
+        f_ll = cK * ml * il
+        sq = ((0.0, -ql2, ql1), (ql2, 0.0, -ql0), (-ql1, ql0, 0.0))
+        for i in range(3):
+            for j in (1, 2):
+                v = f_ll * sq[i][j]
+                Kloc[3 + i, j] -= v
+                Kloc[3 + i, 6 + j] += v
+                Kloc[9 + i, j] += v
+                Kloc[9 + i, 6 + j] -= v
+        # Ts in the element frame: Rr^T Ts Rr
+        local_rotation_columns(Kloc, Tsa, Rr, 3, tmp)
+        local_rotation_columns(Kloc, Tsb, Rr, 9, tmp)
+    # Rate part: stiffness-proportional damping on the deformation rates, and the mass.
+    rate = cC * betaR
+    if rate != 0.0:
+        material_ka(Ka, rate, EA / l0, gj, k2, k3, TIa, TIb)
+        btkb(GT, Ka, KB, Kloc, True)
+    local_mass_add(prop, cM + cC * alphaR, Kloc)
+    rotate_to_global(Kloc, Rr, K_out, tmp, False)
+
+
+
+@njit(cache=True)
 def material_ka(Ka, scale, ea_l, gj, k2, k3, TIa, TIb):
     """Ka = scale * B_a^T K_l B_a with B_a = diag(1, T_s^-1(theta_a), T_s^-1(theta_b))."""
     for i in range(7):
@@ -752,50 +1119,60 @@ def btkb(GT, Ka, KB, Kloc, add):
 
 @njit(cache=True)
 def rotate_to_global(Kloc, Rr, K_out, tmp, add):
-    """K_out (+)= E Kloc E^T with E = diag(Rr, Rr, Rr, Rr): right factor into K_out, then the
-    left factor in place, row block by row block."""
-    t = np.empty(3)
+    """K_out (+)= E Kloc E^T with E = diag(Rr, Rr, Rr, Rr): right factor in place in Kloc
+    (which is consumed), then the left factor into K_out."""
     for i in range(12):
         for bj in range(4):
             o = 3 * bj
             a0 = Kloc[i, o]
             a1 = Kloc[i, o + 1]
             a2 = Kloc[i, o + 2]
-            for j in range(3):
-                # Kloc is consumed: it holds Kloc E^T after this pass
-                Kloc[i, o + j] = a0 * Rr[j, 0] + a1 * Rr[j, 1] + a2 * Rr[j, 2]
+            Kloc[i, o] = a0 * Rr[0, 0] + a1 * Rr[0, 1] + a2 * Rr[0, 2]
+            Kloc[i, o + 1] = a0 * Rr[1, 0] + a1 * Rr[1, 1] + a2 * Rr[1, 2]
+            Kloc[i, o + 2] = a0 * Rr[2, 0] + a1 * Rr[2, 1] + a2 * Rr[2, 2]
     for bi in range(4):
         o = 3 * bi
         for j in range(12):
             a0 = Kloc[o, j]
             a1 = Kloc[o + 1, j]
             a2 = Kloc[o + 2, j]
-            for i in range(3):
-                t[i] = Rr[i, 0] * a0 + Rr[i, 1] * a1 + Rr[i, 2] * a2
-            for i in range(3):
-                if add:
-                    K_out[o + i, j] += t[i]
-                else:
-                    K_out[o + i, j] = t[i]
+            t0 = Rr[0, 0] * a0 + Rr[0, 1] * a1 + Rr[0, 2] * a2
+            t1 = Rr[1, 0] * a0 + Rr[1, 1] * a1 + Rr[1, 2] * a2
+            t2 = Rr[2, 0] * a0 + Rr[2, 1] * a1 + Rr[2, 2] * a2
+            if add:
+                K_out[o, j] += t0
+                K_out[o + 1, j] += t1
+                K_out[o + 2, j] += t2
+            else:
+                K_out[o, j] = t0
+                K_out[o + 1, j] = t1
+                K_out[o + 2, j] = t2
 
 
 @njit(cache=True)
 def local_rotation_columns(Kloc, Ts, Rr, col, tmp):
     """Kloc[:, col:col+3] = Kloc[:, col:col+3] @ (Rr^T Ts Rr): chains the rotation columns
-    of a matrix in the element frame with the global d(spin)/d(increment) Ts."""
+    of a matrix in the element frame with the global d(spin)/d(increment) Ts. tmp: 3 x 3
+    work space."""
     for i in range(3):
         for j in range(3):
             tmp[i, j] = Ts[i, 0] * Rr[0, j] + Ts[i, 1] * Rr[1, j] + Ts[i, 2] * Rr[2, j]
-    t = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            t[i, j] = Rr[0, i] * tmp[0, j] + Rr[1, i] * tmp[1, j] + Rr[2, i] * tmp[2, j]
+    t00 = Rr[0, 0] * tmp[0, 0] + Rr[1, 0] * tmp[1, 0] + Rr[2, 0] * tmp[2, 0]
+    t01 = Rr[0, 0] * tmp[0, 1] + Rr[1, 0] * tmp[1, 1] + Rr[2, 0] * tmp[2, 1]
+    t02 = Rr[0, 0] * tmp[0, 2] + Rr[1, 0] * tmp[1, 2] + Rr[2, 0] * tmp[2, 2]
+    t10 = Rr[0, 1] * tmp[0, 0] + Rr[1, 1] * tmp[1, 0] + Rr[2, 1] * tmp[2, 0]
+    t11 = Rr[0, 1] * tmp[0, 1] + Rr[1, 1] * tmp[1, 1] + Rr[2, 1] * tmp[2, 1]
+    t12 = Rr[0, 1] * tmp[0, 2] + Rr[1, 1] * tmp[1, 2] + Rr[2, 1] * tmp[2, 2]
+    t20 = Rr[0, 2] * tmp[0, 0] + Rr[1, 2] * tmp[1, 0] + Rr[2, 2] * tmp[2, 0]
+    t21 = Rr[0, 2] * tmp[0, 1] + Rr[1, 2] * tmp[1, 1] + Rr[2, 2] * tmp[2, 1]
+    t22 = Rr[0, 2] * tmp[0, 2] + Rr[1, 2] * tmp[1, 2] + Rr[2, 2] * tmp[2, 2]
     for i in range(12):
         a0 = Kloc[i, col]
         a1 = Kloc[i, col + 1]
         a2 = Kloc[i, col + 2]
-        for j in range(3):
-            Kloc[i, col + j] = a0 * t[0, j] + a1 * t[1, j] + a2 * t[2, j]
+        Kloc[i, col] = a0 * t00 + a1 * t10 + a2 * t20
+        Kloc[i, col + 1] = a0 * t01 + a1 * t11 + a2 * t21
+        Kloc[i, col + 2] = a0 * t02 + a1 * t12 + a2 * t22
 
 
 @njit(cache=True)
@@ -1232,56 +1609,41 @@ def assemble(state, vel_col, acc_col, fixed, loads, load_scale, eprop, eframe, e
     """Residual (element forces - nodal loads) of one body and, if want_K, its iteration
     matrix as blocks. Rows and columns of fixed DOFs become identity with zero residual.
     vel_col / acc_col: first column of the velocity / acceleration in `state` (6 each).
-    Without the matrix the fast scalar path (element_residual) is taken; Rn and Ts are then
-    not used, aux is work space (n x 7)."""
+    Forces come from element_residual, the matrix from element_tangent; Ts[i] is the
+    d(spin)/d(increment) of node i, aux is work space (n x 7). Rn is not used."""
     m33, GT, Bm, Ka, KB, Kloc, v12, f12, K12, vel12, acc12 = scratch
-    q3 = np.empty(3)
     for i in range(n):
         for k in range(6):
             resid[i, k] = -load_scale * loads[i, k]
+    # all elements of a body share the undeformed frame (straight beams)
+    qe0 = matrix_to_quat(eframe[0])
+    node_section_frames(state, qe0, aux, n)
+    for e in range(ne):
+        element_residual(e, e, e + 1, state, vel_col, acc_col, aux, eprop, eqline,
+                         line_scale, resid)
     if not want_K:
-        # all elements of a body share the undeformed frame (straight beams)
-        qe0 = matrix_to_quat(eframe[0])
-        node_section_frames(state, qe0, aux, n)
-        for e in range(ne):
-            element_residual(e, e, e + 1, state, vel_col, acc_col, aux, eprop, eqline,
-                             line_scale, resid)
         for i in range(n):
             for k in range(6):
                 if fixed[i, k] > 0.5:
                     resid[i, k] = 0.0
         return
-    if want_K:
-        for i in range(n):
-            for r in range(6):
-                for c in range(6):
-                    D[i, r, c] = 0.0
-                    U[i, r, c] = 0.0
-                    L[i, r, c] = 0.0
+    for i in range(n):
+        for r in range(6):
+            for c in range(6):
+                D[i, r, c] = 0.0
+                U[i, r, c] = 0.0
+                L[i, r, c] = 0.0
     for e in range(ne):
         a = e
         b = e + 1
-        for k in range(6):
-            vel12[k] = state[a, vel_col + k]
-            vel12[6 + k] = state[b, vel_col + k]
-            acc12[k] = state[a, acc_col + k]
-            acc12[6 + k] = state[b, acc_col + k]
-        for k in range(3):
-            q3[k] = line_scale * eqline[e, k]
-        element_eval(state[a, S_X:S_X + 3], state[b, S_X:S_X + 3], Rn[a], Rn[b], Ts[a], Ts[b],
-                     eframe[e],
-                     eprop[e], q3, vel12, acc12, cM, cC, cK, want_K, f12, K12,
-                     m33, GT, Bm, Ka, KB, Kloc, v12)
-        for k in range(6):
-            resid[a, k] += f12[k]
-            resid[b, k] += f12[6 + k]
-        if want_K:
-            for r in range(6):
-                for c in range(6):
-                    D[a, r, c] += K12[r, c]
-                    U[a, r, c] += K12[r, 6 + c]
-                    L[a, r, c] += K12[6 + r, c]
-                    D[b, r, c] += K12[6 + r, 6 + c]
+        element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale,
+                        Ts[a], Ts[b], cM, cC, cK, K12, m33, GT, Ka, KB, Kloc, v12)
+        for r in range(6):
+            for c in range(6):
+                D[a, r, c] += K12[r, c]
+                U[a, r, c] += K12[r, 6 + c]
+                L[a, r, c] += K12[6 + r, c]
+                D[b, r, c] += K12[6 + r, 6 + c]
     for i in range(n):
         for k in range(6):
             if fixed[i, k] > 0.5:
