@@ -13,9 +13,10 @@ Conventions (see docs/beam.md):
   exp(dw) from the left; angular velocities and moments are global vectors;
 - an element's undeformed frame E0 has columns (axis e1, width axis e2, thickness axis e3);
   local rotation component 1 is twist, 2 bending about e2 (EI2), 3 bending about e3 (EI3).
-The co-rotational element follows Battini & Pacoste (2002, CMAME 191:1755); its tangent here
-also keeps the variation of the frame-twist coefficients (eta terms), so it is exact for the
-elastic part and checked against finite differences in tests/structure.
+The co-rotational element follows Battini & Pacoste (2002, CMAME 191:1755): element_residual
+gives the nodal forces, element_tangent their exact derivative (it also keeps the variation
+of the frame-twist coefficients, the eta terms), checked against finite differences in
+tests/structure.
 """
 from __future__ import annotations
 
@@ -402,294 +403,6 @@ def local_mass_add(prop, scale, K):
 
 
 @njit(cache=True)
-def element_eval(xa, xb, Ra, Rb, Tsa, Tsb, E0, prop, qline, vel, acc, cM, cC, cK, want_K,
-                 f_out, K_out, m33, GT, Bm, Ka, KB, Kloc, v12):
-    """Generalized force of one element on its two nodes, global frame, 12 entries
-    (force a, moment a, force b, moment b):
-
-        f = f_elastic(d; d + beta_R d_dot) + M (acc + alpha_R vel) - f_line_load
-
-    and, if want_K, the iteration matrix cK * K_tangent + cC * beta_R * K_material
-    + (cM + cC alpha_R) * M in K_out (12 x 12, global). vel and acc are the nodal
-    (velocity, angular velocity) and (acceleration, angular acceleration), 12 entries.
-    The configuration dependence of the inertia and damping terms is left out of the matrix
-    (it only slows convergence, it does not change the converged answer).
-    """
-    l0 = prop[P_L0]
-    EA = prop[P_EA]
-    GJ = prop[P_GJ]
-    EI2 = prop[P_EI2]
-    EI3 = prop[P_EI3]
-    alphaR = prop[P_ALPHA]
-    betaR = prop[P_BETA]
-    ln, ta0, ta1, ta2, tb0, tb1, tb2 = element_frame(xa, xb, Ra, Rb, E0, m33)
-    Rr = m33[2]
-    Rba = m33[3]
-    Rbb = m33[4]
-    # Local components of the mean width axis and of each node's width axis.
-    pa0 = Rba[0, 1]
-    pa1 = Rba[1, 1]
-    pb0 = Rbb[0, 1]
-    pb1 = Rbb[1, 1]
-    qb1 = 0.5 * (pa0 + pb0)
-    qb2 = 0.5 * (pa1 + pb1)
-    eta = qb1 / qb2
-    ea1 = pa0 / qb2
-    ea2 = pa1 / qb2
-    eb1 = pb0 / qb2
-    eb2 = pb1 / qb2
-    il = 1.0 / ln
-    # G^T: spin of the co-rotated frame (local components) per unit local nodal increment.
-    for i in range(3):
-        for j in range(12):
-            GT[i, j] = 0.0
-    GT[0, 2] = eta * il
-    GT[0, 3] = 0.5 * ea2
-    GT[0, 4] = -0.5 * ea1
-    GT[0, 8] = -eta * il
-    GT[0, 9] = 0.5 * eb2
-    GT[0, 10] = -0.5 * eb1
-    GT[1, 2] = il
-    GT[1, 8] = -il
-    GT[2, 1] = -il
-    GT[2, 7] = il
-
-    vl = v12[0]
-    al = v12[1]
-    floc = v12[2]
-    fm = v12[3]
-    # Local components of the nodal velocities and accelerations.
-    for blk in range(4):
-        o = 3 * blk
-        for i in range(3):
-            vl[o + i] = Rr[0, i] * vel[o] + Rr[1, i] * vel[o + 1] + Rr[2, i] * vel[o + 2]
-            al[o + i] = Rr[0, i] * acc[o] + Rr[1, i] * acc[o + 1] + Rr[2, i] * acc[o + 2]
-    ca, dca = tinv_coefficients(ta0 * ta0 + ta1 * ta1 + ta2 * ta2)
-    cb, dcb = tinv_coefficients(tb0 * tb0 + tb1 * tb1 + tb2 * tb2)
-    ubar = ln - l0
-    ta_e0, ta_e1, ta_e2 = ta0, ta1, ta2
-    tb_e0, tb_e1, tb_e2 = tb0, tb1, tb2
-    if betaR != 0.0:
-        # Stiffness-proportional damping acts on the rates of the local deformations only,
-        # so rigid-body motion is not damped.
-        w0 = GT[0, 2] * vl[2] + GT[0, 3] * vl[3] + GT[0, 4] * vl[4] + GT[0, 8] * vl[8] \
-            + GT[0, 9] * vl[9] + GT[0, 10] * vl[10]
-        w1 = il * (vl[2] - vl[8])
-        w2 = il * (vl[7] - vl[1])
-        da0, da1, da2 = tinv_apply(ta0, ta1, ta2, ca, -1.0, vl[3] - w0, vl[4] - w1, vl[5] - w2)
-        db0, db1, db2 = tinv_apply(tb0, tb1, tb2, cb, -1.0, vl[9] - w0, vl[10] - w1, vl[11] - w2)
-        ubar += betaR * (vl[6] - vl[0])
-        ta_e0 += betaR * da0
-        ta_e1 += betaR * da1
-        ta_e2 += betaR * da2
-        tb_e0 += betaR * db0
-        tb_e1 += betaR * db1
-        tb_e2 += betaR * db2
-    N = EA / l0 * ubar
-    gj = GJ / l0
-    k2 = EI2 / l0
-    k3 = EI3 / l0
-    ma0 = gj * (ta_e0 - tb_e0)
-    ma1 = k2 * (4.0 * ta_e1 + 2.0 * tb_e1)
-    ma2 = k3 * (4.0 * ta_e2 + 2.0 * tb_e2)
-    mb0 = -ma0
-    mb1 = k2 * (2.0 * ta_e1 + 4.0 * tb_e1)
-    mb2 = k3 * (2.0 * ta_e2 + 4.0 * tb_e2)
-    # Moments conjugate to the local spins: T_s^-T m.
-    mA0, mA1, mA2 = tinv_apply(ta0, ta1, ta2, ca, 1.0, ma0, ma1, ma2)
-    mB0, mB1, mB2 = tinv_apply(tb0, tb1, tb2, cb, 1.0, mb0, mb1, mb2)
-    ms0 = mA0 + mB0
-    ms1 = mA1 + mB1
-    ms2 = mA2 + mB2
-    # f_local = r N + P^T m_bar, with P^T m_bar = [0; mA; 0; mB] - G (mA + mB)
-    for j in range(12):
-        floc[j] = -(GT[0, j] * ms0 + GT[1, j] * ms1 + GT[2, j] * ms2)
-    floc[0] -= N
-    floc[6] += N
-    floc[3] += mA0
-    floc[4] += mA1
-    floc[5] += mA2
-    floc[9] += mB0
-    floc[10] += mB1
-    floc[11] += mB2
-    # Inertia and mass-proportional damping in the element frame.
-    if alphaR != 0.0:
-        for j in range(12):
-            al[j] += alphaR * vl[j]
-    local_mass_times(prop, al, fm)
-    for blk in range(4):
-        o = 3 * blk
-        for i in range(3):
-            f_out[o + i] = (Rr[i, 0] * (floc[o] + fm[o]) + Rr[i, 1] * (floc[o + 1] + fm[o + 1])
-                            + Rr[i, 2] * (floc[o + 2] + fm[o + 2]))
-    # Line load (gravity per length and distributed loads), consistent with cubic bending:
-    # half the load to each node plus end moments +-(l0^2/12) r1 x q about the current chord.
-    r10 = Rr[0, 0]
-    r11 = Rr[1, 0]
-    r12 = Rr[2, 0]
-    g0 = qline[0]
-    g1 = qline[1]
-    g2 = qline[2]
-    hl = 0.5 * l0
-    ml = l0 * l0 / 12.0
-    mq0 = ml * (r11 * g2 - r12 * g1)
-    mq1 = ml * (r12 * g0 - r10 * g2)
-    mq2 = ml * (r10 * g1 - r11 * g0)
-    f_out[0] -= hl * g0
-    f_out[1] -= hl * g1
-    f_out[2] -= hl * g2
-    f_out[6] -= hl * g0
-    f_out[7] -= hl * g1
-    f_out[8] -= hl * g2
-    f_out[3] -= mq0
-    f_out[4] -= mq1
-    f_out[5] -= mq2
-    f_out[9] += mq0
-    f_out[10] += mq1
-    f_out[11] += mq2
-    if not want_K:
-        return
-
-    # ---- tangent, built in the element frame and rotated once ----
-    # Configuration part (derivative with respect to the nodal translations and spins) and
-    # rate part (through the velocities and accelerations) are summed after the rotation
-    # columns of the configuration part are chained with d(spin)/d(increment) = Ts.
-    TIa = m33[5]
-    TIb = m33[6]
-    tmp = m33[7]
-    tinv_matrix(ta0, ta1, ta2, ca, TIa)
-    tinv_matrix(tb0, tb1, tb2, cb, TIb)
-    material_ka(Ka, cK, EA / l0, gj, k2, k3, TIa, TIb)
-    if cK != 0.0:
-        Kh = m33[8]
-        kh_matrix(ta0, ta1, ta2, ma0, ma1, ma2, ca, dca, TIa, tmp, Kh)
-        for i in range(3):
-            for j in range(3):
-                Ka[1 + i, 1 + j] += cK * Kh[i, j]
-        kh_matrix(tb0, tb1, tb2, mb0, mb1, mb2, cb, dcb, TIb, tmp, Kh)
-        for i in range(3):
-            for j in range(3):
-                Ka[4 + i, 4 + j] += cK * Kh[i, j]
-    btkb(GT, Ka, KB, Kloc, False)
-    if cK != 0.0:
-        # -Q G^T: internal and inertia forces turn with the frame, Q = [S(n_1); ...; S(n_4)].
-        for blk in range(4):
-            o = 3 * blk
-            n0 = floc[o] + fm[o]
-            n1 = floc[o + 1] + fm[o + 1]
-            n2 = floc[o + 2] + fm[o + 2]
-            for j in range(12):
-                Kloc[o, j] -= cK * (-n2 * GT[1, j] + n1 * GT[2, j])
-                Kloc[o + 1, j] -= cK * (n2 * GT[0, j] - n0 * GT[2, j])
-                Kloc[o + 2, j] -= cK * (-n1 * GT[0, j] + n0 * GT[1, j])
-        # Z: variation of G at fixed moments. Needs the gradients of the local width axes:
-        # d p_bar = S(p_bar) (G^T - Sel) d_local.
-        dpa = v12[4:7]
-        dpb = v12[7:10]
-        pa2 = Rba[2, 1]
-        pb2 = Rbb[2, 1]
-        for j in range(12):
-            g0j = GT[0, j]
-            g1j = GT[1, j]
-            g2j = GT[2, j]
-            # S(p) g = p x g
-            dpa[0, j] = pa1 * g2j - pa2 * g1j
-            dpa[1, j] = pa2 * g0j - pa0 * g2j
-            dpa[2, j] = pa0 * g1j - pa1 * g0j
-            dpb[0, j] = pb1 * g2j - pb2 * g1j
-            dpb[1, j] = pb2 * g0j - pb0 * g2j
-            dpb[2, j] = pb0 * g1j - pb1 * g0j
-        # - S(p) Sel
-        dpa[0, 4] -= -pa2
-        dpa[0, 5] -= pa1
-        dpa[1, 3] -= pa2
-        dpa[1, 5] -= -pa0
-        dpa[2, 3] -= -pa1
-        dpa[2, 4] -= pa0
-        dpb[0, 10] -= -pb2
-        dpb[0, 11] -= pb1
-        dpb[1, 9] -= pb2
-        dpb[1, 11] -= -pb0
-        dpb[2, 9] -= -pb1
-        dpb[2, 10] -= pb0
-        il2 = il * il
-        for j in range(12):
-            dq0 = 0.5 * (dpa[0, j] + dpb[0, j])
-            dq1 = 0.5 * (dpa[1, j] + dpb[1, j])
-            deta = (dq0 - eta * dq1) / qb2
-            dea1 = (dpa[0, j] - ea1 * dq1) / qb2
-            dea2 = (dpa[1, j] - ea2 * dq1) / qb2
-            deb1 = (dpb[0, j] - eb1 * dq1) / qb2
-            deb2 = (dpb[1, j] - eb2 * dq1) / qb2
-            # d(1/ln) = -r . d / ln^2 with r = (-e1, 0, e1, 0)
-            dinv = 0.0
-            if j == 0:
-                dinv = il2
-            elif j == 6:
-                dinv = -il2
-            z2 = ms0 * (deta * il + eta * dinv) + ms1 * dinv
-            Kloc[2, j] -= cK * z2
-            Kloc[8, j] += cK * z2
-            Kloc[3, j] -= cK * ms0 * 0.5 * dea2
-            Kloc[4, j] += cK * ms0 * 0.5 * dea1
-            Kloc[9, j] -= cK * ms0 * 0.5 * deb2
-            Kloc[10, j] += cK * ms0 * 0.5 * deb1
-            Kloc[1, j] += cK * ms2 * dinv
-            Kloc[7, j] -= cK * ms2 * dinv
-        # E M_l d(E^T a) = E (M_l A_bar) G^T with A_bar = [S(a_1); ...; S(a_4)] of the local
-        # accelerations (plus alpha_R velocities).
-        sa = v12[8]
-        msa = v12[9]
-        for c in range(3):
-            for blk in range(4):
-                o = 3 * blk
-                a0 = al[o]
-                a1 = al[o + 1]
-                a2 = al[o + 2]
-                if c == 0:
-                    sa[o] = 0.0
-                    sa[o + 1] = a2
-                    sa[o + 2] = -a1
-                elif c == 1:
-                    sa[o] = -a2
-                    sa[o + 1] = 0.0
-                    sa[o + 2] = a0
-                else:
-                    sa[o] = a1
-                    sa[o + 1] = -a0
-                    sa[o + 2] = 0.0
-            local_mass_times(prop, sa, msa)
-            for j in range(12):
-                g = cK * GT[c, j]
-                for i in range(12):
-                    Kloc[i, j] += msa[i] * g
-        # Line-load end moments follow the chord: d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T)
-        # / ln, in the element frame S(q_bar) diag(0, 1, 1) / ln.
-        ql0 = Rr[0, 0] * g0 + Rr[1, 0] * g1 + Rr[2, 0] * g2
-        ql1 = Rr[0, 1] * g0 + Rr[1, 1] * g1 + Rr[2, 1] * g2
-        ql2 = Rr[0, 2] * g0 + Rr[1, 2] * g1 + Rr[2, 2] * g2
-        f_ll = cK * ml * il
-        sq = ((0.0, -ql2, ql1), (ql2, 0.0, -ql0), (-ql1, ql0, 0.0))
-        for i in range(3):
-            for j in (1, 2):
-                v = f_ll * sq[i][j]
-                Kloc[3 + i, j] -= v
-                Kloc[3 + i, 6 + j] += v
-                Kloc[9 + i, j] += v
-                Kloc[9 + i, 6 + j] -= v
-        # Ts in the element frame: Rr^T Ts Rr
-        local_rotation_columns(Kloc, Tsa, Rr, 3, tmp)
-        local_rotation_columns(Kloc, Tsb, Rr, 9, tmp)
-    # Rate part: stiffness-proportional damping on the deformation rates, and the mass.
-    rate = cC * betaR
-    if rate != 0.0:
-        material_ka(Ka, rate, EA / l0, gj, k2, k3, TIa, TIb)
-        btkb(GT, Ka, KB, Kloc, True)
-    local_mass_add(prop, cM + cC * alphaR, Kloc)
-    rotate_to_global(Kloc, Rr, K_out, tmp, False)
-
-
-@njit(cache=True)
 def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale, Tsa, Tsb,
                     cM, cC, cK, K_out, m33, GT, Ka, KB, Kloc, v12):
     """Iteration matrix of element e (12 x 12, global, nodes a then b):
@@ -823,7 +536,9 @@ def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_s
     ms0 = mA0 + mB0
     ms1 = mA1 + mB1
     ms2 = mA2 + mB2
-    # f_local = r N + [0; mA; 0; mB] - G ms  (G^T rows: see element_eval)
+    # f_local = r N + [0; mA; 0; mB] - G ms, G^T (local spin of the frame per unit local
+    # nodal increment) has rows (0, 0, eta/l, eta_a2/2, -eta_a1/2, 0, 0, 0, -eta/l, eta_b2/2,
+    # -eta_b1/2, 0), (0, 0, 1/l, 0 ..., -1/l at 8), (0, -1/l, 0 ..., 1/l at 7)
     fa0 = -N
     fa1 = ms2 * il
     fa2 = -(g02 * ms0 + il * ms1)
@@ -1202,10 +917,14 @@ def spin_tangent(t0, t1, t2, out):
 
 @njit(cache=True, inline="always")
 def element_residual(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale, resid):
-    """The generalized force of element e on nodes a, b (the f of element_eval, added to
-    resid), without the tangent: the path taken by every Newton iteration, written with
-    scalars and quaternions (one matrix-to-quaternion conversion per element) so that it
-    runs without temporary arrays. aux[i] = (section-frame quaternion of node i, its width
+    """The generalized force of element e on its nodes a, b, global frame, added to resid:
+
+        f = f_elastic(d; d + beta_R d_dot) + M (acc + alpha_R vel) - f_line_load
+
+    (the elastic force acts on the local deformations plus beta_R times their rates, so
+    stiffness-proportional damping leaves rigid-body motion alone). Every Newton iteration
+    runs this, so it is written with scalars and quaternions (one matrix-to-quaternion
+    conversion per element) and needs no temporary arrays. aux[i] = (section-frame quaternion of node i, its width
     axis), from node_section_frames."""
     l0 = eprop[e, P_L0]
     alphaR = eprop[e, P_ALPHA]
@@ -1317,7 +1036,9 @@ def element_residual(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_
     ms0 = mA0 + mB0
     ms1 = mA1 + mB1
     ms2 = mA2 + mB2
-    # f_local = r N + [0; mA; 0; mB] - G ms  (G^T rows: see element_eval)
+    # f_local = r N + [0; mA; 0; mB] - G ms, G^T (local spin of the frame per unit local
+    # nodal increment) has rows (0, 0, eta/l, eta_a2/2, -eta_a1/2, 0, 0, 0, -eta/l, eta_b2/2,
+    # -eta_b1/2, 0), (0, 0, 1/l, 0 ..., -1/l at 8), (0, -1/l, 0 ..., 1/l at 7)
     fa0 = -N
     fa1 = ms2 * il
     fa2 = -(g02 * ms0 + il * ms1)
