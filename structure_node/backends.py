@@ -2,7 +2,7 @@
 
     native                        the co-rotational beam (structure_node.beam)
     mass                          a point mass on a spring (structure_node.mass)
-    fmu                           an FMU through FMPy (not yet available)
+    fmu                           FMI 2.0 co-simulation FMUs through FMPy (structure_node.fmu)
     python:package.module:Class   any user class implementing StructureBackend
 """
 from __future__ import annotations
@@ -43,7 +43,8 @@ def backend_class(backend: str, where: str = "structure.backend", origin: str = 
                             f"in this build") from None
         return BeamBackend
     if backend == "fmu":
-        raise CaseError(f"{origin}: {where} = 'fmu': the FMU backend is not available yet")
+        from .fmu import FMUBackend
+        return FMUBackend
     if backend.startswith("python:"):
         return _load_user_class(backend, where, origin)
     raise CaseError(f"{origin}: {where} must be native, mass, fmu or python:package.module:Class,"

@@ -1,0 +1,334 @@
+"""FMUBackend: structure bodies modelled by co-simulation FMUs (FMI 2.0) through FMPy.
+
+One FMU instance per body. Per body table (FMU_BODY):
+
+    fmu = "fmus/beam"      # .fmu file or source-FMU folder; default: the section's `fmu`
+    substeps = 1           # doStep calls per coupling window (at least)
+    max_step = 0.0         # longest doStep, s (0: no limit); more substeps if needed
+    E = 2.1e11             # any other key: start value of the FMU variable of that name;
+    anchor = [0, 0, 1]     #   a list sets anchor[1], anchor[2], ...
+
+Life cycle: the FMU is instantiated, set up at t = 0 and put in initialization mode when the
+backend is created; start values are set then. It leaves initialization mode when the loads
+at the start time arrive (set_initial_loads) or at the first window, so its start
+accelerations can be consistent with those loads. Per window: one fmi2SetReal of all load
+inputs, `substeps` fmi2DoStep calls with the loads held, one fmi2GetReal of all outputs,
+through the ctypes functions FMPy resolved, with value-reference and value arrays allocated
+once (FMPy's setReal/getReal build new ctypes arrays on every call). Checkpoints use
+fmi2GetFMUstate / fmi2SetFMUstate where the FMU declares canGetAndSetFMUstate.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from protocol.data import BodyState, NodalLoads
+from protocol.schema import CaseError, Table, non_negative, optional, positive
+
+from ..backend import StructureBackend
+from .build import resolve
+from .convention import check
+from .errors import FMUCallError, FMUError, FMUInterfaceError, FMULoadError
+
+
+def _start_value(name, value, where):
+    """Open keys of a body table: start values, checked for shape here (the broker has no
+    FMU to check the names against; the structure process does that)."""
+    ok = lambda x: isinstance(x, (int, float)) and math.isfinite(x)  # noqa: E731 (bool is int)
+    if ok(value) or (isinstance(value, list) and value and all(ok(x) for x in value)):
+        return value
+    raise CaseError(f"case: {where} must be a number, true/false or a list of numbers (a start "
+                    f"value of the FMU variable {name!r}), got {value!r}")
+
+
+FMU_BODY = Table({
+    "fmu": optional(str, "", "FMU file or source-FMU folder (relative to the working "
+                    "directory); empty: the section's fmu"),
+    "substeps": optional(int, 1, "fmi2DoStep calls per coupling window (at least)",
+                         check=positive, expect="positive"),
+    "max_step": optional(float, 0.0, "longest fmi2DoStep; 0 means no limit", unit="s",
+                         check=non_negative, expect="zero or positive"),
+}, doc="one body modelled by an FMU; any other key sets the start value of the FMU variable "
+       "of that name (a list: name[1], name[2], ...)", open_keys=_start_value)
+
+_OK_STATUS = 1   # fmi2Warning and below are not failures
+
+
+class _Body:
+    """One FMU instance serving one body."""
+
+    def __init__(self, body: str, p: dict, gravity, section_fmu: str):
+        from fmpy import read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        path = p["fmu"] or section_fmu
+        if not path:
+            raise FMUInterfaceError(f"(none) for body {body!r}", "no FMU given: set fmu in the "
+                                    "structure section or in its body table")
+        self.name = f"{path} (body {body!r})"
+        self.body, self.p = body, p
+        unzipped = resolve(path)
+        try:
+            md = read_model_description(str(unzipped), validate=True)
+        except Exception as e:  # noqa: BLE001 - FMPy's validation raises with the problem list
+            raise FMULoadError(self.name, f"invalid model description: {e}") from None
+        self.md = md
+        self.layout = check(md, self.name)
+        self.can_checkpoint = bool(md.coSimulation.canGetAndSetFMUstate)
+        self.log: deque[str] = deque(maxlen=20)
+        self._callbacks = self._make_callbacks()
+        try:
+            self.slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped),
+                                   modelIdentifier=md.coSimulation.modelIdentifier,
+                                   instanceName=body)
+        except Exception as e:  # noqa: BLE001 - OSError, AttributeError (missing symbol), ...
+            raise FMULoadError(self.name, f"cannot load its binary ({type(e).__name__}: {e})") \
+                from None
+        try:
+            self.slave.instantiate(callbacks=self._callbacks)
+        except Exception:  # noqa: BLE001 - FMPy raises a bare Exception for a NULL instance
+            raise FMULoadError(self.name, "fmi2Instantiate returned NULL" +
+                               (": " + " | ".join(self.log) if self.log else "")) from None
+        self.initialized = False
+        self.t = 0.0
+        self._fn = {f: getattr(self.slave.dll, f) for f in
+                    ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep")}
+        lay = self.layout
+        n_in, n_out = len(lay.in_vr), len(lay.out_vr)
+        self._in_vr = (ctypes.c_uint * n_in)(*lay.in_vr.tolist())
+        self._in_buf = (ctypes.c_double * n_in)()
+        self._in = np.frombuffer(self._in_buf, np.float64)
+        self._out_vr = (ctypes.c_uint * n_out)(*lay.out_vr.tolist())
+        self._out_buf = (ctypes.c_double * n_out)()
+        self._out = np.frombuffer(self._out_buf, np.float64)
+        self._flat = np.zeros(2 * lay.nodes * 3)
+        self._call("setupExperiment", lambda: self.slave.setupExperiment(startTime=0.0))
+        self._call("enterInitializationMode", self.slave.enterInitializationMode)
+        self._set_start_values(gravity)
+        self._read_outputs("fmi2GetReal", "in initialization mode")
+
+    # -- FMPy plumbing ----------------------------------------------------------------------
+    def _make_callbacks(self):
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi1 import calloc, free
+
+        def logger(component, instance, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.log.append(text)
+
+        cb = fmi2CallbackFunctions()
+        # References kept on self: ctypes callbacks must outlive the FMU instance.
+        self._logger = fmi2CallbackLoggerTYPE(logger)
+        cb.logger = self._logger
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:   # the proxy formats printf-style messages, which ctypes cannot pass on
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # noqa: BLE001 - unformatted messages are still useful
+            pass
+        return cb
+
+    def _drain(self) -> list[str]:
+        out = list(self.log)
+        self.log.clear()
+        return out
+
+    def _call(self, what: str, fn, context: str = ""):
+        from fmpy.fmi1 import FMICallException
+        try:
+            return fn()
+        except FMICallException as e:
+            raise FMUCallError(self.name, e.function, e.status, context, self._drain()) from None
+
+    def _check(self, function: str, status: int, context: str):
+        if status > _OK_STATUS:
+            raise FMUCallError(self.name, function, status, context, self._drain())
+
+    def _read_outputs(self, function="fmi2GetReal", context=""):
+        st = self._fn["fmi2GetReal"](self.slave.component, self._out_vr, len(self._out_vr),
+                                     self._out_buf)
+        self._check(function, st, context)
+
+    # -- start values -----------------------------------------------------------------------
+    def _set_start_values(self, gravity):
+        variables = {v.name: v for v in self.md.modelVariables}
+        starts = {k: v for k, v in self.p.items() if k not in FMU_BODY.fields}
+        if "gravity" not in starts:   # the section's gravity, on the components the FMU has
+            g = self.layout.gravity_vr
+            for j in range(3):
+                if j in g:
+                    starts[f"gravity[{j + 1}]"] = float(gravity[j])
+                elif gravity[j] != 0.0:
+                    raise FMUInterfaceError(self.name, f"the section's gravity has component "
+                                            f"{'xyz'[j]} = {gravity[j]:g} m/s^2, but the FMU "
+                                            f"has no parameter gravity[{j + 1}]: set gravity to "
+                                            f"zero there or add the parameter")
+        for key, value in starts.items():
+            items = [(f"{key}[{i + 1}]", x) for i, x in enumerate(value)] \
+                if isinstance(value, list) else [(key, value)]
+            for name, x in items:
+                v = variables.get(name)
+                if v is None:
+                    raise FMUInterfaceError(self.name, f"body key {key!r}: the FMU has no "
+                                            f"variable {name!r}")
+                if v.causality not in ("parameter", "input") and v.initial not in ("exact",
+                                                                                   "approx"):
+                    raise FMUInterfaceError(self.name, f"body key {key!r}: {name} has causality"
+                                            f" {v.causality!r}, its start value cannot be set")
+                vr = [v.valueReference]
+                if v.type == "Real":
+                    self._call("set", lambda: self.slave.setReal(vr, [float(x)]), f"({name})")
+                elif v.type in ("Integer", "Enumeration"):
+                    if isinstance(x, bool) or float(x) != int(x):
+                        raise FMUInterfaceError(self.name, f"{name} is an Integer, got {x!r}")
+                    self._call("set", lambda: self.slave.setInteger(vr, [int(x)]), f"({name})")
+                elif v.type == "Boolean":
+                    self._call("set", lambda: self.slave.setBoolean(vr, [bool(x)]), f"({name})")
+                else:
+                    raise FMUInterfaceError(self.name, f"{name} is a {v.type}, not settable "
+                                            "from a number")
+
+    # -- coupling ---------------------------------------------------------------------------
+    def _set_loads(self, loads: NodalLoads, t: float):
+        flat = self._flat
+        n3 = self.layout.nodes * 3
+        flat[:n3] = loads.force.ravel()
+        flat[n3:] = loads.moment.ravel()
+        lost = flat[self.layout.missing_in]
+        if lost.size and np.abs(lost).max() > 1e-12 * max(1.0, np.abs(flat).max()):
+            k = int(np.flatnonzero(self.layout.missing_in & (np.abs(flat) > 0))[0])
+            f = "force" if k < n3 else "moment"
+            i, j = divmod(k % n3, 3)
+            raise FMUInterfaceError(self.name, f"at t = {t:.6g} s a load arrives on {f}[{i + 1},"
+                                    f"{j + 1}] = {flat[k]:g}, which the FMU has no input for "
+                                    "(it would be lost)")
+        np.take(flat, self.layout.in_index, out=self._in)
+        st = self._fn["fmi2SetReal"](self.slave.component, self._in_vr, len(self._in_vr),
+                                     self._in_buf)
+        self._check("fmi2SetReal", st, f"(loads at t = {t:.6g} s)")
+
+    def initialize(self, loads: NodalLoads | None):
+        if loads is not None:
+            self._set_loads(loads, 0.0)
+        self._call("exitInitializationMode", self.slave.exitInitializationMode)
+        self.initialized = True
+        self._read_outputs(context="after initialization")
+
+    def advance(self, t: float, dt: float, loads: NodalLoads):
+        if not self.initialized:
+            self.initialize(None)
+        self._set_loads(loads, t)
+        n = self.p["substeps"]
+        if self.p["max_step"] > 0:
+            n = max(n, math.ceil(dt / self.p["max_step"] * (1 - 1e-12)))
+        h = dt / n
+        do_step, comp = self._fn["fmi2DoStep"], self.slave.component
+        for k in range(n):
+            tk = t + k * h
+            self._check("fmi2DoStep", do_step(comp, tk, h, 1), f"(t = {tk:.6g} s, h = {h:.6g} s)")
+        self._read_outputs(context=f"at t = {t + dt:.6g} s")
+        if not np.isfinite(self._out).all():
+            raise FMUError(self.name, f"non-finite output at t = {t + dt:.6g} s")
+
+    def state(self) -> BodyState:
+        n, out, sl = self.layout.nodes, self._out, self.layout.out_slices
+        s = BodyState(out[sl["position"]].reshape(n, 3).copy(), np.zeros((n, 4)),
+                      out[sl["velocity"]].reshape(n, 3).copy(), np.zeros((n, 3)))
+        if "orientation" in sl:
+            s.orientation[:] = out[sl["orientation"]].reshape(n, 4)
+        else:
+            s.orientation[:, 0] = 1.0
+        if "angular_velocity" in sl:
+            s.angular_velocity[:] = out[sl["angular_velocity"]].reshape(n, 3)
+        return s
+
+    def save(self):
+        return _Checkpoint(self)
+
+    def restore(self, token: "_Checkpoint"):
+        if token.state is None:        # saved before initialization: nothing stepped yet
+            if self.initialized:
+                raise FMUError(self.name, "cannot go back to before initialization")
+            return
+        self._call("setFMUstate", lambda: self.slave.setFMUstate(token.state))
+        self._out[:] = token.out
+
+    def finalize(self):
+        slave, self.slave = getattr(self, "slave", None), None
+        if slave is None:
+            return
+        for fn in (slave.terminate, slave.freeInstance):
+            try:
+                fn()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+
+
+class _Checkpoint:
+    """An FMU state plus the outputs read with it; freed when the structure node drops it."""
+
+    def __init__(self, body: _Body):
+        self.body, self.out = body, body._out.copy()
+        self.state = body._call("getFMUstate", body.slave.getFMUstate) if body.initialized \
+            else None
+
+    def __del__(self):
+        slave = getattr(self.body, "slave", None)
+        if self.state is not None and slave is not None:
+            try:
+                slave.freeFMUstate(self.state)
+            except Exception:  # noqa: BLE001 - never raise from a finalizer
+                pass
+
+
+class FMUBackend(StructureBackend):
+    """Bodies modelled by FMUs; see the module docstring and docs/backends.md."""
+
+    BODY = FMU_BODY
+
+    def __init__(self, bodies: dict[str, dict], gravity=(0.0, 0.0, 0.0), fmu: str = ""):
+        self.bodies: dict[str, _Body] = {}
+        try:
+            for b, p in bodies.items():
+                self.bodies[b] = _Body(b, p, tuple(gravity), fmu)
+        except BaseException:
+            self.finalize()
+            raise
+        self.can_checkpoint = all(x.can_checkpoint for x in self.bodies.values())
+
+    def node_counts(self):
+        return {b: x.layout.nodes for b, x in self.bodies.items()}
+
+    def state(self):
+        return {b: x.state() for b, x in self.bodies.items()}
+
+    def set_initial_loads(self, loads):
+        for b, x in self.bodies.items():
+            if not x.initialized:
+                x.initialize(loads[b])
+
+    def advance(self, t, dt, loads):
+        for b, x in self.bodies.items():
+            x.advance(t, dt, loads[b])
+
+    def save_state(self):
+        if not self.can_checkpoint:
+            bad = [x.name for x in self.bodies.values() if not x.can_checkpoint]
+            raise FMUError(", ".join(bad), "declares canGetAndSetFMUstate = false: its state "
+                           "cannot be saved")
+        return {b: x.save() for b, x in self.bodies.items()}
+
+    def restore_state(self, token):
+        for b, x in self.bodies.items():
+            x.restore(token[b])
+
+    def finalize(self):
+        for x in self.bodies.values():
+            x.finalize()
