@@ -203,8 +203,10 @@ def write_markdown(res):
              f"Machine: {res['machine']}; NUMBA_NUM_THREADS = {res['numba_threads']}. "
              "Blade: Luhar & Nepf strip (L = 0.2 m, 20 x 0.404 mm, E = 0.93 GPa, 950 kg/m^3) "
              "under gravity and a 0.01 N sideways load, 10 substeps of 0.1 ms per 1 ms window, "
-             "default generalized-alpha (rho_inf = 0.8), Newton tolerance 1e-8, Jacobian reused "
-             "within a window. Median of repeats, p10-p90 in brackets.", "",
+             "default generalized-alpha (rho_inf = 0.8), Newton tolerance 1e-7 (error below 1e-8 L), "
+             "iteration matrix factorised at each window start and when Newton slows. Median "
+             "of repeats, p10-p90 in brackets (the machine is shared: p10 is closest to an "
+             "idle machine).", "",
              "## Compile time (apart from run time)", "",
              "| | import | first calls (advance, static, energy, matrices) |", "|---|---|---|"]
     for k, v in res["compile"].items():
@@ -251,6 +253,7 @@ def plot(res):
         import matplotlib.pyplot as plt
     except ImportError:  # the figures are optional; the tables carry the numbers
         return False
+    from matplotlib.ticker import NullFormatter
     fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
     st = res["static_convergence"]["rows"]
     ne = np.array([r["elements"] for r in st])
@@ -265,16 +268,26 @@ def plot(res):
     div = np.array([r["steps_per_period"] for r in tc])
     err = np.array([r["tip_error"] for r in tc])
     ax[1].loglog(div, err, "o-", label="tip error")
-    ax[1].loglog(div, err[0] * (div / div[0]) ** -2.0, "k--", label="slope -2")
+    ax[1].loglog(div, 2.0 * err[1] * (div / div[1]) ** -2.0, "k--", label="slope -2")
     ax[1].set_xlabel("substeps per period")
     ax[1].set_ylabel("error / L")
-    ax[1].set_title("mode-1 sway, generalized-alpha 0.8")
+    ax[1].set_title("mode-1 sway (0.3 L), generalized-alpha 0.8")
     ax[1].legend()
-    ax[2].loglog([r["runtime_per_period_ms"] for r in tc], err, "o-", label="vs substep size")
-    ax[2].set_xlabel("runtime per simulated period (ms)")
+    # runtime against error: element count (static error, dynamic cost per substep)
+    err_by_n = {r["elements"]: r["deflection_error"] for r in st}
+    sp = [r for r in res["speed"] if r["blades"] == 1 and r["elements"] in err_by_n]
+    ax[2].loglog([r["us_per_substep_per_blade_kernel"]["median"] for r in sp],
+                 [err_by_n[r["elements"]] for r in sp], "o-",
+                 label="element count (static error, us per substep)")
+    for r in sp:
+        ax[2].annotate(f"{r['elements']}", (r["us_per_substep_per_blade_kernel"]["median"],
+                                             err_by_n[r["elements"]]))
+    ax[2].set_xlabel("us per substep (kernel, median)")
     ax[2].set_ylabel("tip error / L")
-    ax[2].set_title("runtime against error (20 elements)")
-    ax[2].legend()
+    ax[2].set_title("runtime against error")
+    ax[2].legend(fontsize=8)
+    for a in ax:
+        a.xaxis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     fig.savefig(RESULTS / "beam_convergence.png", dpi=120)
     return True
@@ -300,7 +313,7 @@ def main():
     r = time_substeps(20, blades=100, repeats=max(3, repeats // 5), windows=5)
     res["speed"].append(r)
     print("100 blades", r["us_per_window_kernel"], flush=True)
-    counts = (2, 4, 5, 8, 10, 16, 20, 32, 40, 64)
+    counts = (2, 4, 5, 8, 10, 16, 20, 32, 40, 64, 100)
     ref, rows = static_convergence(counts)
     fit = [r for r in rows if r["elements"] >= 8]
     res["static_convergence"] = {
