@@ -212,3 +212,33 @@ def test_time_step_convergence_order():
     errors = np.array([abs(tip_at(div) - ref) for div in (100, 200, 400)])
     orders = np.log2(errors[:-1] / errors[1:])
     assert np.all((orders > 1.8) & (orders < 2.2)), (errors, orders)
+
+
+# ---- the integrator family ----
+
+def test_newmark_trapezoidal_equals_generalized_alpha_without_dissipation():
+    """Newmark (beta = 1/4, gamma = 1/2) and generalized-alpha with rho_inf = 1 are the same
+    scheme (the pseudo-acceleration equals the acceleration): trajectories agree to the
+    Newton tolerance (1e-12 of L; 1e-9 of L allows for its accumulation over 200 steps)."""
+    tips = []
+    for kw in (dict(integrator="newmark"), dict(integrator="generalized-alpha", rho_inf=1.0)):
+        be = backend(elements=10, newton_tolerance=1e-12, jacobian="newton", **kw)
+        be.solve_static(tip_loads(be, force=(0.0, 0.0, 0.5 * EI)), load_steps=2)
+        tips.append(run(be, T1 / 100, 200, lambda b: tip(b)[0]))
+    assert np.abs(tips[0] - tips[1]).max() < 1e-9 * L
+
+
+@pytest.mark.parametrize("integrator", ["hht", "generalized-alpha"])
+def test_dissipative_integrators_keep_the_first_mode(integrator):
+    """HHT and generalized-alpha with rho_inf = 0.9 at 100 steps per period: the numerical
+    damping of mode 1 is O((w dt)^3): amplitude loss over 10 periods measured 3.2e-4 (hht)
+    and 1.9e-4 (generalized-alpha), asserted below 2e-3; the peak spacing gives the period
+    of omega_1 (to the dt / 10 periods = 0.1 % the peaks resolve; 1 % asserted)."""
+    be = backend(elements=20, integrator=integrator, rho_inf=0.9, newton_tolerance=1e-12)
+    start_in_mode(be, 1e-4)
+    dt = T1 / 100
+    z = run(be, dt, 1000, lambda b: tip(b)[0][2])
+    peaks = [i for i in range(1, len(z) - 1) if z[i] > z[i - 1] and z[i] >= z[i + 1]]
+    assert 0.0 < 1.0 - z[peaks[-1]] / z[peaks[0]] < 2e-3
+    period = (peaks[-1] - peaks[0]) * dt / (len(peaks) - 1)
+    assert abs(period / T1 - 1.0) < 1e-2
