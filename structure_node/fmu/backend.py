@@ -72,7 +72,7 @@ class _Body:
                                     "structure section or in its body table")
         self.name = f"{path} (body {body!r})"
         self.body, self.p = body, p
-        unzipped = resolve(path)
+        unzipped = resolve(path, self.name)
         try:
             md = read_model_description(str(unzipped), validate=True)
         except Exception as e:  # noqa: BLE001 - FMPy's validation raises with the problem list

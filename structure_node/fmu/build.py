@@ -86,9 +86,12 @@ def _build(src: Path, entry: Path, name: str, model_id: str) -> None:
                               capture_output=True, text=True, timeout=600)
         if proc.returncode != 0 or not _binary(unz, model_id).is_file():
             out = (proc.stdout + proc.stderr).strip().splitlines()
-            errors = [ln for ln in out if "error" in ln.lower()] or out
+            # The compiler's own diagnostics say what is wrong; make's and Python's echo of
+            # the failure do not.
+            errors = [ln.strip() for ln in out if ": error" in ln or ": fatal error" in ln] \
+                or out[-6:]
             raise FMULoadError(name, "building the platform binary from its sources failed "
-                               "(fmpy.build.build_platform_binary): " + " | ".join(errors[-8:]))
+                               "(fmpy.build.build_platform_binary): " + " | ".join(errors[:6]))
         from fmpy.util import create_zip_archive
         create_zip_archive(str(tmp / f"{model_id}.fmu"), str(unz))
         shutil.rmtree(tmp / "build", ignore_errors=True)
@@ -101,10 +104,11 @@ def _build(src: Path, entry: Path, name: str, model_id: str) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def resolve(path: str | os.PathLike) -> Path:
-    """The unzipped folder of a ready-to-load FMU for `path` (built and cached if needed)."""
+def resolve(path: str | os.PathLike, name: str = "") -> Path:
+    """The unzipped folder of a ready-to-load FMU for `path` (built and cached if needed);
+    `name` is how errors refer to it (default: the path)."""
     p = Path(path).expanduser()
-    name = str(path)
+    name = name or str(path)
     if p.is_dir():
         md = p / "modelDescription.xml"
         if not md.is_file():
