@@ -1448,7 +1448,6 @@ def initial_acceleration(state, fixed, loads, eprop, eframe, eqline, Rn, D, U, L
                          n, ne, scratch):
     """Accelerations that satisfy the equations of motion at the current state:
     M vd = f_ext - f_int - C v."""
-    node_rotations(state, Rn, n)
     for i in range(n):
         for k in range(6):
             work[i, W_VEL0 + k] = 0.0
@@ -1520,7 +1519,6 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
             set_configuration(state, work, n)
             set_kinematics(state, work, n, h, am, af, beta, gamma, fixed)
             if refresh:
-                node_rotations(state, Rn, n)
                 for i in range(n):
                     spin_tangent(work[i, W_DQ + 3], work[i, W_DQ + 4], work[i, W_DQ + 5],
                                  Ts[i])
@@ -1677,7 +1675,6 @@ def static_newton(state, fixed, loads, load_scale, eprop, eframe, eqline, line_s
     out[0] = 1.0
     out[4] = 0.0
     for it in range(maxit):
-        node_rotations(state, Rn, n)
         for i in range(n):
             for k in range(7):
                 zeros[i, k] = state[i, k]
@@ -1722,7 +1719,6 @@ def assemble_matrix(state, fixed, loads, eprop, eframe, eqline, cM, cC, cK, Rn, 
     """Residual and iteration-matrix blocks of one body at its current state (for tests,
     linearised eigenvalue problems and diagnostics)."""
     scratch = make_scratch()
-    node_rotations(state, Rn, n)
     assemble(state, S_V, S_VD, fixed, loads, 1.0, eprop, eframe, eqline, 1.0, cM, cC, cK, True,
              Rn, identity_blocks(n), np.empty((n, 7)), resid, D, U, L, n, ne, scratch)
 
