@@ -57,8 +57,9 @@ def node_main(kind: str, solve, args: argparse.Namespace) -> int:
         print(f"cosim: {args.name}: interrupted", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except (CaseError, CouplingError, ConnectionError, ValueError, RuntimeError, KeyError) as e:
+        # Solver errors are known by class name so this module imports no solver.
         known = isinstance(e, (CaseError, CouplingError, ConnectionError)) or \
-            type(e).__name__ in ("BackendError", "FluidDivergence")
+            any(c.__name__ in ("BackendError", "FluidDivergence") for c in type(e).__mro__)
         if not known:
             traceback.print_exc()
         message = str(e) if known else f"{args.name} failed: {type(e).__name__}: {e}"

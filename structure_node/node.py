@@ -19,7 +19,9 @@ from .section import validate_section
 def solve(p, section: dict) -> None:
     section = validate_section(section, p.name, "the case section sent by the broker")
     cls = backend_class(section["backend"], f"{p.name}.backend")
-    backend = cls(section["bodies"], tuple(section["gravity"]))
+    # The section-level `fmu` (one FMU for every body) is the FMU backend's own argument.
+    extra = {"fmu": section["fmu"]} if section["backend"] == "fmu" else {}
+    backend = cls(section["bodies"], tuple(section["gravity"]), **extra)
     if p.settings.implicit and not backend.can_checkpoint:
         raise CouplingError(f"{p.name}: backend {section['backend']!r} cannot save and restore "
                             f"its state, so the serial-implicit scheme cannot repeat windows; "

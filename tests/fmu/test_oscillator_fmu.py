@@ -37,9 +37,6 @@ def test_spring_mass_fmu_reproduces_the_monolithic_solution(tmp_path, spring_mas
     assert fmu["iterations"].min() > 1
 
 
-@pytest.mark.xfail(reason="structure_node/node.py does not yet pass the section's `fmu` key "
-                   "to the backend (FMUBackend(bodies, gravity, fmu=section['fmu']))",
-                   strict=False)
 def test_section_fmu_key_and_backend_swap(tmp_path, spring_mass_fmu):
     # The section-level key lets one case run with either backend by changing only
     # mass2.backend: `fmu` is ignored by the mass backend, and the FMU takes the body's
