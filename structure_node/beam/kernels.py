@@ -719,8 +719,7 @@ def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_s
             Kloc[7, j] -= cK * ms2 * dinv
         # E M_l d(E^T a) = E (M_l A_bar) G^T with A_bar = [S(a_1); ...; S(a_4)] of the local
         # accelerations (plus alpha_R velocities).
-        sa = v12[8]
-        msa = v12[9]
+        sa = v12[7]
         for c in range(3):
             for blk in range(4):
                 o = 3 * blk
@@ -739,11 +738,15 @@ def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_s
                     sa[o] = a1
                     sa[o + 1] = -a0
                     sa[o + 2] = 0.0
-            local_mass_times(prop, sa, msa)
-            for j in range(12):
-                g = cK * GT[c, j]
-                for i in range(12):
-                    Kloc[i, j] += msa[i] * g
+            local_mass_times(prop, sa, v12[4 + c])
+        # only the 10 non-zeros of G^T contribute
+        for cj in ((0, 2), (0, 3), (0, 4), (0, 8), (0, 9), (0, 10), (1, 2), (1, 8), (2, 1),
+                   (2, 7)):
+            c = cj[0]
+            j = cj[1]
+            g = cK * GT[c, j]
+            for i in range(12):
+                Kloc[i, j] += v12[4 + c, i] * g
         # Line-load end moments follow the chord: d(-M_a)/d x_b = (l0^2/12) S(q) (I - r1 r1^T)
         # / ln, in the element frame S(q_bar) diag(0, 1, 1) / ln.
         ql0 = Rr[0, 0] * g0 + Rr[1, 0] * g1 + Rr[2, 0] * g2
