@@ -145,6 +145,19 @@ class BeamBackend(StructureBackend):
             self._raise(failed, t, dt, nsub[failed])
         self.time = t + dt
 
+    def set_initial_loads(self, loads: dict[str, NodalLoads]) -> None:
+        """Loads at the start time: the accelerations of bodies not yet started are solved
+        from the equations of motion under them now (otherwise under the first window's)."""
+        self.set_loads(loads)
+        failed = kn.advance_bodies(float(self.time), 1.0, np.zeros(len(self.names), np.int64),
+                                   self._state, self._fixed, self._loads, self._eprop,
+                                   self._eframe, self._eqline, self._body_int, self._body_real,
+                                   self._initialized, self._memory, self._blocks, self._piv,
+                                   self._work, self._rot, self.stats)
+        if failed >= 0:
+            raise BackendError(f"beam body {self.names[failed]!r}: singular mass matrix while "
+                               f"solving the initial accelerations at t = {self.time:.9g} s")
+
     def save_state(self):
         """Array copies of everything the next advance depends on (the nodal state and the
         Newton bookkeeping), so repeating a window after restore_state is bit-identical."""

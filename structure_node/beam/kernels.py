@@ -1638,6 +1638,8 @@ def advance_bodies(t, dt, nsub, state, fixed, loads, eprop, eframe, eqline, body
                 return b
             initialized[b] = 1
             memory[b, 0] = 0.0  # the blocks now hold the mass matrix
+        if nsub[b] == 0:  # initialisation only
+            continue
         h = dt / nsub[b]
         out[5] = memory[b, 1] if memory[b, 0] == h else 1.0
         for k in range(nsub[b]):

@@ -210,3 +210,19 @@ def test_set_state_resets_accelerations_and_respects_supports():
     assert np.all(st.velocity[0] == 0.0) and np.all(st.velocity[1:] == 1.0)
     be.advance(0.0, 1e-4, {})
     assert np.all(np.isfinite(be.state()["beam"].position))
+
+
+def test_initial_loads_set_the_initial_accelerations():
+    """set_initial_loads solves the start accelerations under the given loads: with the same
+    loads as the first window the run is bit-identical to letting advance do it; with
+    different initial loads it differs."""
+    def first_window(initial):
+        be = backend(gravity=(0.0, 0.0, -9.81), elements=6)
+        loads = tip_loads(be, force=(0.0, 0.0, 2.0))
+        if initial is not None:
+            be.set_initial_loads(tip_loads(be, force=initial))
+        be.advance(0.0, 1e-3, loads)
+        return be.state()["beam"].position
+    plain = first_window(None)
+    assert np.array_equal(first_window((0.0, 0.0, 2.0)), plain)
+    assert not np.array_equal(first_window((0.0, 0.0, 0.0)), plain)
