@@ -1509,8 +1509,9 @@ def dynamic_substep(state, fixed, loads, eprop, eframe, eqline, Rn, Ts, D, U, L,
             for k in range(6):
                 work[i, W_DQ + k] = 0.0 if fixed[i, k] > 0.5 else h * work[i, W_V + k]
         if attempt == 1:
-            refresh = True
             full_newton = True
+        if full_newton:
+            refresh = True
         corr_prev = 0.0
         fresh = False
         status = 1.0
