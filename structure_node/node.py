@@ -21,6 +21,8 @@ def solve(p, section: dict) -> None:
     cls = backend_class(section["backend"], f"{p.name}.backend")
     # The section-level `fmu` (one FMU for every body) is the FMU backend's own argument.
     extra = {"fmu": section["fmu"]} if section["backend"] == "fmu" else {}
+    if section["backend"] == "native":   # so its errors name the real case keys
+        extra = {"where": f"{p.name}.bodies", "origin": "the case"}
     backend = cls(section["bodies"], tuple(section["gravity"]), **extra)
     if p.settings.implicit and not backend.can_checkpoint:
         raise CouplingError(f"{p.name}: backend {section['backend']!r} cannot save and restore "
