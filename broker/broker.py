@@ -55,14 +55,17 @@ class Broker:
         names = case["coupling"]["participants"]
         self.members = {n: Member(n, case[n]["node"]) for n in names}
         self.events: queue.SimpleQueue = queue.SimpleQueue()
-        self.writer = ResultsWriter(self.out_dir / "results.h5", run_id=run_id, case=case,
-                                    case_source=case_source, command=command,
-                                    flush_interval=case["output"]["flush_interval"])
+        self.start_sent = False
         if router:
             conf = session_config("peer", connect=[router], listen=[])
         else:
             conf = session_config("router", listen=[listen])
+        # The session first: a broker that cannot listen must not have replaced the results
+        # of an earlier run in the same folder.
         self.session = open_session(conf)
+        self.writer = ResultsWriter(self.out_dir / "results.h5", run_id=run_id, case=case,
+                                    case_source=case_source, command=command,
+                                    flush_interval=case["output"]["flush_interval"])
         s = self.session
         self._subs = [s.declare_subscriber(self.keys.to_broker, self._on_message),
                       s.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
@@ -80,7 +83,8 @@ class Broker:
         self.events.put(("alive", (who, sample.kind == zenoh.SampleKind.PUT)))
 
     def _send(self, key: str, mtype: MsgType, meta: dict | None = None) -> None:
-        self.session.put(key, encode(Message(mtype, self.run_id, "broker", meta=meta)))
+        self.session.put(key, encode(Message(mtype, self.run_id, "broker", meta=meta)),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _abort_all(self, reason: str) -> None:
         self._send(self.keys.broadcast, MsgType.ABORT, {"reason": reason})
@@ -153,6 +157,7 @@ class Broker:
         self.writer.declare({m.name: {k: tuple(v) for k, v in m.interface["outputs"].items()}
                              for m in self.members.values()})
         self._send(self.keys.broadcast, MsgType.START)
+        self.start_sent = True
         print(f"cosim: run {self.run_id}: {', '.join(self.members)} joined; started",
               flush=True)
 
@@ -182,6 +187,7 @@ class Broker:
             ev = self._next_event(0.2)
             if ev is not None:
                 self._handle(ev, joining=False)
+            self.writer.maybe_flush()   # also when windows are slow: rows never wait long
             now = time.monotonic()
             if now - last_print >= interval:
                 last_print = now
@@ -233,16 +239,30 @@ class Broker:
             return
         if msg.type == MsgType.JOIN:
             self._on_join(m, msg)
-        elif msg.type == MsgType.INTERFACE:
-            m.interface = msg.meta
+            return
+        pid = (msg.meta or {}).get("pid")
+        if not m.joined or pid != m.info.get("pid"):
+            print(f"cosim: warning: ignored {msg.type.name} from a process (pid {pid}) that is "
+                  f"not the joined {m.name!r}", file=sys.stderr, flush=True)
+            return
+        if msg.type == MsgType.INTERFACE:
+            if not self.start_sent:
+                m.interface = msg.meta
         elif msg.type == MsgType.REPORT:
             windows = msg.meta["windows"]
+            if windows[0]["window"] != m.windows:
+                raise RunFailed(f"reports from {m.name!r} skip from window {m.windows} to "
+                                f"{windows[0]['window']}: results would have a gap")
             m.windows += len(windows)
             m.last_time = windows[-1]["time"]
             self.writer.windows(m.name, windows, msg.arrays, time.monotonic() - self.started)
             if m.name == self.case["coupling"]["participants"][0]:
                 self.windows_done = m.windows
         elif msg.type == MsgType.DONE:
+            end, t = self.case["run"]["end_time"], float(msg.meta.get("time", 0.0))
+            if end - t > 1e-9 * end:
+                raise RunFailed(f"participant {m.name!r} finished at t = {t:.6g} s, before the "
+                                f"end time {end:g} s")
             m.done = True
             m.not_converged = int((msg.meta or {}).get("not_converged_windows", 0))
         elif msg.type == MsgType.ABORT:
@@ -251,6 +271,14 @@ class Broker:
     def _on_join(self, m: Member, msg: Message) -> None:
         meta = msg.meta or {}
         key = self.keys.control(m.name)
+        if m.joined and meta.get("pid") != m.info.get("pid") or self.start_sent:
+            # A second process under a taken name (or a late one): refuse it, keep the run.
+            if m.joined and meta.get("pid") == m.info.get("pid"):
+                return   # a resent JOIN of the running member, already answered
+            self._send(key, MsgType.CONFIG, {"error": (
+                f"participant {m.name!r} already joined run {self.run_id!r} from host "
+                f"{m.info.get('host')} pid {m.info.get('pid')}; this process is not needed")})
+            return
         error = None
         if meta.get("protocol_version") != PROTOCOL_VERSION:
             error = (f"participant {m.name!r} speaks protocol version "

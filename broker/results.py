@@ -111,18 +111,28 @@ class ResultsWriter:
             self._pending.setdefault(f"{g}/{col}", []).extend(
                 [wall_s] * len(metas) if col == "wall_s" else [m[col] for m in metas])
         for path, rows in records.items():
+            if path not in self.f:
+                raise ValueError(f"{participant!r} reported output {path!r} it never declared")
             self._pending.setdefault(path, []).extend(rows)
-        if time.monotonic() - self._last_flush >= self.flush_interval:
+        self.maybe_flush()
+
+    def maybe_flush(self) -> None:
+        if self._pending and time.monotonic() - self._last_flush >= self.flush_interval:
             self.flush()
 
     def flush(self) -> None:
-        """Append every queued row (one resize per dataset) and flush the file."""
-        for path, rows in self._pending.items():
+        """Append every queued row (one resize per dataset) and flush the file. Each path
+        leaves the queue as it is written, so a failure part-way never writes rows twice."""
+        while self._pending:
+            path, rows = self._pending.popitem()
             ds = self.f[path]
+            block = np.asarray(rows)
+            if block.shape[1:] != ds.shape[1:]:
+                raise ValueError(f"output {path!r}: rows of shape {block.shape[1:]}, declared "
+                                 f"{ds.shape[1:]}")
             n = ds.shape[0]
             ds.resize(n + len(rows), axis=0)
-            ds[n:] = np.asarray(rows)
-        self._pending = {}
+            ds[n:] = block
         self.f.flush()
         self._last_flush = time.monotonic()
 

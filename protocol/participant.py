@@ -51,6 +51,10 @@ class CouplingError(RuntimeError):
     """The coupled run cannot go on: a peer died, the broker aborted, a window diverged."""
 
 
+class JoinRefused(CouplingError):
+    """The broker refused this participant (not in the case, already joined, run started)."""
+
+
 class CouplingAborted(CouplingError):
     """Another process (or the broker) stopped the run; `reason` says why."""
 
@@ -108,7 +112,9 @@ class Participant:
         self._alive_sub = s.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
                                                             history=True)
         self._token = s.liveliness().declare_token(self.keys.alive(name))
-        self._to_broker = s.declare_publisher(self.keys.to_broker, express=True)
+        # Control traffic must never be dropped (Zenoh's default under congestion).
+        self._to_broker = s.declare_publisher(self.keys.to_broker, express=True,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
         self._to_peer = None
         self._out: dict[str, dict[str, np.ndarray]] = {}
         self._records: dict[str, np.ndarray] = {}
@@ -129,10 +135,9 @@ class Participant:
             return
         if msg.run_id != self.run_id:
             return
-        if msg.type == MsgType.ABORT:
+        if msg.type == MsgType.ABORT and msg.sender == "broker":
             reason = (msg.meta or {}).get("reason", "no reason given")
-            if msg.sender != self.name:
-                self._abort_reason = self._abort_reason or f"{reason}"
+            self._abort_reason = self._abort_reason or f"{reason}"
         self._ctl.put(msg)
 
     def _on_data(self, sample: zenoh.Sample) -> None:
@@ -194,7 +199,10 @@ class Participant:
         pub.put(encode(msg))
 
     def _control(self, mtype: MsgType, meta: dict | None = None, **kw) -> Message:
-        return Message(mtype, self.run_id, self.name, meta=meta, **kw)
+        # The pid tells the broker which process speaks: a second process started under a
+        # participant's name by mistake must not be able to stop a healthy run.
+        return Message(mtype, self.run_id, self.name, meta={**(meta or {}), "pid": os.getpid()},
+                       **kw)
 
     # ---------------------------------------------------------------- set-up
     def join(self) -> dict:
@@ -206,7 +214,7 @@ class Participant:
                                  "the broker to answer (is it running, on the right endpoint and "
                                  "run id?)", resend=lambda: self._send(self._to_broker, join))
         if "error" in msg.meta:
-            raise CouplingError(msg.meta["error"])
+            raise JoinRefused(msg.meta["error"])
         meta = msg.meta
         self.config = meta
         self.settings = CouplingSettings.from_meta(meta["coupling"], meta["run"])
@@ -411,8 +419,13 @@ class Participant:
             self._send_bodies(k, i, self.t, dt, send, flags=flags, meta={"residual": residual})
         self.iterations_total += 1
         if converged:
-            self.t = self.settings.end_time if abs(self.t + dt - self.settings.end_time) <= \
-                1e-12 * max(1.0, self.settings.end_time) else self.t + dt
+            # Fixed windows: t = k * window, no summed drift. Either way a remainder below
+            # 1e-9 of the window is rounding, not a window of its own: snap to the end.
+            t_new = (k + 1) * self._fixed_window if self._fixed_window and \
+                dt == self._fixed_window else self.t + dt
+            if self.settings.end_time - t_new <= 1e-9 * dt:
+                t_new = self.settings.end_time
+            self.t = t_new
             self.not_converged_windows += int(limit_hit)
             self._report(k, i + 1, dt, residual, not limit_hit, compute,
                          time.perf_counter() - start)
@@ -440,10 +453,16 @@ class Participant:
 
     def finalize(self) -> None:
         """Tell the broker this participant is done, wait for its STOP, close the session."""
+        if self._started and self.is_coupling_ongoing():
+            reason = (f"{self.name} finalized at t = {self.t:.6g} s, before the end time "
+                      f"{self.settings.end_time:g} s")
+            self.abort(reason)
+            raise CouplingError(reason)
         self._finished = True
         try:
             self._send_reports()
             self._send(self._to_broker, self._control(MsgType.DONE, {
+                "time": getattr(self, "t", 0.0),
                 "windows": getattr(self, "window", 0),
                 "not_converged_windows": getattr(self, "not_converged_windows", 0)}))
             deadline = time.monotonic() + 10.0
@@ -463,8 +482,7 @@ class Participant:
         msg = self._control(MsgType.ABORT, {"reason": reason})
         try:
             self._send_reports()
-            self._send(self._to_broker, msg)
-            self._session.put(self.keys.broadcast, encode(msg))
+            self._send(self._to_broker, msg)   # the broker tells everyone else
             time.sleep(0.05)  # let Zenoh flush before the session closes
         except Exception:  # noqa: BLE001 - the session may already be gone
             pass
@@ -618,7 +636,7 @@ class Participant:
         last = self._pending_windows[-1]
         msg = Message(MsgType.REPORT, self.run_id, self.name, "", last["window"],
                       last["iterations"] - 1, last["time"], last["dt"], 0,
-                      {"windows": self._pending_windows}, arrays)
+                      {"windows": self._pending_windows, "pid": os.getpid()}, arrays)
         self._send(self._to_broker, msg)
         self._pending_windows, self._pending_records = [], {}
         self._last_report = time.monotonic()

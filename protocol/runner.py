@@ -12,7 +12,7 @@ import signal
 import sys
 import traceback
 
-from .participant import CouplingError, Participant
+from .participant import CouplingError, JoinRefused, Participant
 from .schema import CaseError
 
 EXIT_FAILURE = 1
@@ -56,6 +56,11 @@ def node_main(kind: str, solve, args: argparse.Namespace) -> int:
             p.abort(f"{args.name} was interrupted")
         print(f"cosim: {args.name}: interrupted", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
+    except JoinRefused as e:   # nothing to stop: this process never took part
+        print(f"cosim: error: {e}", file=sys.stderr, flush=True)
+        if p is not None:
+            p.close()
+        return EXIT_FAILURE
     except (CaseError, CouplingError, ConnectionError, ValueError, RuntimeError, KeyError) as e:
         # Solver errors are known by class name so this module imports no solver.
         known = isinstance(e, (CaseError, CouplingError, ConnectionError)) or \
