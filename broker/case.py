@@ -13,6 +13,7 @@ import importlib
 import tomllib
 from pathlib import Path
 
+from protocol.session import is_endpoint
 from protocol.schema import CaseError, Table, non_negative, optional, positive, required, \
     validate
 
@@ -64,11 +65,13 @@ COUPLING = Table({
 
 NETWORK = Table({
     "router": optional(str, "", "endpoint of an external Zenoh router (tcp/HOST:PORT); empty: "
-                       "the broker embeds one"),
+                       "the broker embeds one", check=lambda e: e == "" or is_endpoint(e),
+                       expect="empty or an endpoint like tcp/HOST:PORT"),
     "port": optional(int, 0, "port of the embedded router on loopback; 0 picks a free one",
                      check=lambda p: 0 <= p <= 65535, expect="a port number 0-65535"),
     "listen": optional(str, "tcp/127.0.0.1:0", "where each participant accepts direct peer "
-                       "links (its data plane)"),
+                       "links (its data plane)", check=is_endpoint,
+                       expect="an endpoint like tcp/HOST:PORT"),
 })
 
 OUTPUT = Table({

@@ -112,10 +112,7 @@ def _dispatch(args, argv) -> int:
 
         from .broker import Broker, install_sigterm_as_interrupt
         install_sigterm_as_interrupt()
-        try:
-            check_run_id(args.run_id)
-        except ValueError as e:
-            raise CaseError(str(e)) from None
+        check_run_id(args.run_id)
         listen = args.listen or (None if args.router else "tcp/127.0.0.1:7447")
         try:
             broker = Broker(case, case_source=Path(args.case).read_text(), run_id=args.run_id,

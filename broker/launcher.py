@@ -7,6 +7,7 @@ them: when one dies or fails, it waits up to `GRACE_S` for the others to stop on
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import shlex
@@ -21,6 +22,20 @@ from pathlib import Path
 from protocol.session import free_tcp_port
 
 GRACE_S = 5.0
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the launcher dies, however it dies (Linux prctl), so
+    a killed `cosim run` never leaves a broker or a solver running on its own."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _terminate_as_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def default_out_dir(case_path: str) -> Path:
@@ -66,7 +81,8 @@ class Launcher:
                    COSIM_LAUNCH_COMMAND=shlex.join(["cosim", *sys.argv[1:]]))
         self.procs[name] = subprocess.Popen(
             cmd, stdout=None if progress_to_terminal else fh, stderr=fh,
-            stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+            stdin=subprocess.DEVNULL, start_new_session=True, env=env,
+            preexec_fn=_die_with_parent)
         self.logs[name] = log
 
     def start(self) -> None:
@@ -192,14 +208,28 @@ class Launcher:
 
 def run(case_path: str, case: dict, overrides: list[str], out_dir: str | None) -> int:
     out = Path(out_dir) if out_dir else default_out_dir(case_path)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "logs").mkdir(exist_ok=True)
+    except OSError as e:
+        print(f"cosim: error: cannot create the output folder {str(out)!r}: {e.strerror}",
+              file=sys.stderr)
+        return 2
     status = out / "status.json"
     if status.exists():
         status.unlink()
     launcher = Launcher(case_path, case, overrides, out)
     started = time.monotonic()
     print(f"cosim: running {case_path} -> {out}/results.h5 (logs in {out}/logs)", flush=True)
-    launcher.start()
+    # SIGTERM and SIGHUP (a closed terminal) stop the run as Ctrl-C does.
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _terminate_as_interrupt)
+    try:
+        launcher.start()
+    except KeyboardInterrupt:
+        launcher._interrupt()
+        print("cosim: error: interrupted while starting", file=sys.stderr, flush=True)
+        return 130
     code, cause = launcher.wait()
     wall = time.monotonic() - started
     for line in launcher.warnings():

@@ -73,15 +73,17 @@ class IQNILS(Accelerator):
         self.hxs: list[np.ndarray] = []
 
     def next(self, x, hx):
-        r = (hx - x) * self.scale
-        self.rs.append(r)
+        # Residuals are kept unscaled so that columns reused from earlier windows are
+        # weighed with this window's scaling, like the new ones.
+        self.rs.append(hx - x)
         self.hxs.append(hx.copy())
+        r = self.rs[-1] * self.scale
         V_cols, W_cols = [], []
         for i in range(len(self.rs) - 1, 0, -1):
-            V_cols.append(self.rs[i] - self.rs[i - 1])
+            V_cols.append((self.rs[i] - self.rs[i - 1]) * self.scale)
             W_cols.append(self.hxs[i] - self.hxs[i - 1])
         for Vo, Wo in self.old_windows:
-            V_cols.extend(Vo)
+            V_cols.extend(v * self.scale for v in Vo)
             W_cols.extend(Wo)
         if not V_cols:
             return x + self.relaxation * (hx - x)

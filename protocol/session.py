@@ -18,19 +18,21 @@ from dataclasses import dataclass
 
 import zenoh
 
+from .schema import CaseError
+
 _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
 
 
 def check_run_id(run_id: str) -> str:
     if not _RUN_ID.match(run_id):
-        raise ValueError(f"run id {run_id!r} must be 1-64 letters, digits, '_' or '-'")
+        raise CaseError(f"run id {run_id!r} must be 1-64 letters, digits, '_' or '-'")
     return run_id
 
 
 def check_name(name: str, what: str = "participant name") -> str:
     if not _NAME.match(name):
-        raise ValueError(f"{what} {name!r} must start with a letter and hold only letters, "
+        raise CaseError(f"{what} {name!r} must start with a letter and hold only letters, "
                          f"digits, '_' or '-' (at most 64)")
     return name
 
@@ -70,6 +72,11 @@ class Keys:
         return f"{self.root}/alive/*"
 
 
+def is_endpoint(ep: str) -> bool:
+    return bool(re.match(r"^(tcp|udp|tls|quic)/[^:/\s]+:\d{1,5}$", ep)) or \
+        bool(re.match(r"^unixsock-stream/\S+$", ep))
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port that is free now (the OS picks it)."""
     with socket.socket() as s:
@@ -83,8 +90,8 @@ def session_config(mode: str, *, listen: list[str] | None = None,
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"Zenoh mode must be router, peer or client, got {mode!r}")
     for ep in (listen or []) + (connect or []):
-        if not re.match(r"^(tcp|udp|tls|quic|unixsock-stream)/.+", ep):
-            raise ValueError(f"Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+        if not is_endpoint(ep):
+            raise CaseError(f"Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -47,10 +47,10 @@ def exact(t):
     return 0.5 * (c1 + c2), 0.5 * (c1 - c2)
 
 
-def monolithic_trapezoid(dts):
+def monolithic_trapezoid(dts, u0=1.0):
     """The same two-mass system integrated in one piece with the trapezoidal rule."""
     Kmat = np.array([[K + K12, -K12], [-K12, K + K12]])
-    u, v = np.array([1.0, 0.0]), np.zeros(2)
+    u, v = np.array([u0, 0.0]), np.zeros(2)
     a = -Kmat @ u
     out = []
     for dt in dts:

@@ -211,24 +211,28 @@ def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
 
 
 def test_two_runs_at_once_do_not_cross_talk(tmp_path):
+    # Different initial displacements: a run fed the other's data would not match its own
+    # monolithic reference.
+    starts = {"a": 1.0, "b": 0.5}
     procs = [subprocess.Popen(
         [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out",
          str(tmp_path / name), "--set", f"mass1.displacement={u0}", "--set", "run.end_time=2"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for name, u0 in (("a", 1.0), ("b", 1.0))]
+        for name, u0 in starts.items()]
     for p in procs:
         _, err = p.communicate(timeout=120)
         assert p.returncode == 0, err
-    for name in ("a", "b"):
+    ids = set()
+    for name, u0 in starts.items():
         with h5py.File(tmp_path / name / "results.h5", "r") as f:
             dt = f["coupling/mass1/dt"][:]
             got = np.column_stack([f["participants/mass1/displacement"][:],
                                    f["bodies/mass2/node_position"][:, 0, 0]])
-            ids = f.attrs["run_id"]
-        ref = monolithic_trapezoid(dt)[:, :2]
-        assert np.abs(got - ref).max() < 1e-8
+            ids.add(f.attrs["run_id"])
+        ref = monolithic_trapezoid(dt, u0)[:, :2]
         assert got.shape[0] == 200
-    assert len({h5py.File(tmp_path / n / "results.h5", "r").attrs["run_id"] for n in "ab"}) == 2
+        assert np.abs(got - ref).max() < 1e-8 * u0
+    assert len(ids) == 2
 
 
 def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
@@ -270,3 +274,69 @@ def test_run_through_an_external_router(tmp_path):
     ref = monolithic_trapezoid(r["dt"])
     assert np.abs(np.column_stack([r["u1"], r["u2"]]) - ref[:, :2]).max() < 1e-8
     del zenoh
+
+
+
+def test_a_second_process_under_a_taken_name_is_refused_and_the_run_goes_on(tmp_path):
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    common = ["--run-id", "dup", "--connect", ep]
+    broker = subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "broker", str(OSCILLATOR), "--out", str(tmp_path),
+         "--run-id", "dup", "--listen", ep, "--set", "run.end_time=3"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    nodes = [subprocess.Popen([sys.executable, "-m", "broker.cli", kind, "--name", name, *common],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for kind, name in (("oscillator", "mass1"), ("structure", "mass2"))]
+    time.sleep(2.0)   # the run is under way
+    stray = subprocess.run([sys.executable, "-m", "broker.cli", "structure", "--name", "mass2",
+                            *common], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert stray.returncode == 1
+    assert "'mass2' already joined run 'dup'" in stray.stderr and "Traceback" not in stray.stderr
+    for p in (broker, *nodes):
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert read_status(f) == "completed"
+
+
+def test_a_participant_that_stops_early_is_named(tmp_path):
+    rogue = RogueFirst(tmp_path)
+    try:
+        with pytest.raises(Exception, match="finalized at t = 0 s, before the end time 1 s"):
+            rogue.p.finalize()
+        err = rogue.finish()
+    finally:
+        for proc in (rogue.structure, rogue.broker):
+            if proc.poll() is None:
+                proc.kill()
+    assert rogue.structure.returncode == 1
+    assert "mass1 finalized at t = 0 s, before the end time 1 s" in err
+
+
+def test_sigterm_to_the_launcher_stops_every_child(tmp_path):
+    out = tmp_path / "run"
+
+    def terminate(launcher, kids):
+        assert len(kids) == 3, kids
+        launcher.send_signal(signal.SIGTERM)
+
+    launcher, stderr, elapsed, kids = _signal_mid_run(out, terminate)
+    assert launcher.returncode == 130 and elapsed < DEADLINE_S
+    assert not any(Path(f"/proc/{pid}").exists() for pid in kids)
+
+
+def test_killing_the_launcher_takes_its_children_along(tmp_path):
+    out = tmp_path / "run"
+
+    def kill_launcher(launcher, kids):
+        launcher.kill()
+
+    launcher, stderr, elapsed, kids = _signal_mid_run(out, kill_launcher)
+    deadline = time.monotonic() + DEADLINE_S
+    while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() for pid in kids):
+        time.sleep(0.1)
+    alive = [pid for pid in kids if Path(f"/proc/{pid}").exists()]
+    for pid in alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, "children outlived a kill -9 of the launcher"
