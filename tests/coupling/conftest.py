@@ -70,3 +70,33 @@ def energy(r):
 @pytest.fixture
 def out(tmp_path):
     return tmp_path / "run"
+
+
+def partitioned_explicit(dts, serial: bool, u0=1.0):
+    """What each explicit scheme computes, written out by hand: the same trapezoidal steps,
+    with the data each side sees in window k.
+
+    serial (Gauss-Seidel, the DualSPHysics-Chrono order): mass 1 uses mass 2's state at
+    t_k and sends its spring force; mass 2 advances with that force and sends t_k+1's state.
+    parallel (Jacobi): mass 1 as in serial; mass 2 uses the force mass 1 sent one window
+    earlier (the initial force in window 0).
+    """
+    m, k1, k2, k12 = 1.0, K, K, K12
+    u1, v1, u2, v2 = u0, 0.0, 0.0, 0.0
+    f_prev = k12 * (u1 - u2)                      # initial loads, as mass 1 writes them
+    a1 = (-(k1 + k12) * u1 + k12 * u2) / m
+    a2 = (f_prev - k2 * u2) / m
+    out = []
+    for dt in dts:
+        u2_seen = u2
+        u1n = (k12 * u2_seen + m * (4 * u1 / dt ** 2 + 4 * v1 / dt + a1)) / (k1 + k12 + 4 * m / dt ** 2)
+        v1n = 2 * (u1n - u1) / dt - v1
+        a1n = 4 * (u1n - u1) / dt ** 2 - 4 * v1 / dt - a1
+        f_new = k12 * (u1n - u2_seen)
+        f = f_new if serial else f_prev
+        u2n = (f + m * (4 * u2 / dt ** 2 + 4 * v2 / dt + a2)) / (k2 + 4 * m / dt ** 2)
+        v2n = 2 * (u2n - u2) / dt - v2
+        a2n = 4 * (u2n - u2) / dt ** 2 - 4 * v2 / dt - a2
+        u1, v1, a1, u2, v2, a2, f_prev = u1n, v1n, a1n, u2n, v2n, a2n, f_new
+        out.append((u1, u2, v1, v2))
+    return np.array(out)

@@ -76,9 +76,11 @@ def test_results_file_holds_the_manifest_and_the_documented_layout(tmp_path):
         doc = (ROOT / "docs" / "results.md").read_text()
         names = []
         f.visit(lambda n: names.append(n) if isinstance(f[n], h5py.Dataset) else None)
+        placeholder = {"coupling": "<participant>", "bodies": "<body>",
+                       "participants": "<name>"}
         for n in names:
-            generic = re.sub(r"^(coupling|bodies|participants)/[^/]+/", r"\1/<x>/", n)
-            leaf = generic.rsplit("/", 1)[-1]
-            assert f"/{leaf}`" in doc or f"`/{n}`" in doc, n
+            generic = re.sub(r"^(coupling|bodies|participants)/[^/]+/",
+                             lambda m: f"{m.group(1)}/{placeholder[m.group(1)]}/", n)
+            assert f"`/{generic}`" in doc, n
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["state"] == "completed" and status["windows"] == 5

@@ -7,9 +7,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from .conftest import energy, exact, monolithic_trapezoid, run_oscillator
+from .conftest import energy, exact, monolithic_trapezoid, partitioned_explicit, run_oscillator
 
 WINDOWS = [0.004, 0.002, 0.001, 0.0005]
+
+
+@pytest.mark.parametrize("scheme", ["serial-explicit", "parallel-explicit"])
+def test_explicit_schemes_exchange_the_data_they_claim(out, scheme):
+    # Orders alone cannot tell Gauss-Seidel from Jacobi or spot a window of lag; the
+    # hand-written partitioned steps can. Same arithmetic, different order of operations:
+    # round-off only (1e-10 relative over 200 windows).
+    sets = [f"coupling.scheme={scheme}", "mass1.window=0.005", "run.end_time=1.0"]
+    if scheme == "parallel-explicit":
+        sets.append("coupling.window=0.005")
+    r = run_oscillator(out, *sets)
+    ref = partitioned_explicit(r["dt"], serial=scheme == "serial-explicit")
+    got = np.column_stack([r["u1"], r["u2"], r["v1"], r["v2"]])
+    assert np.abs(got - ref).max() / np.abs(ref).max() < 1e-10
+    other = partitioned_explicit(r["dt"], serial=scheme != "serial-explicit")
+    assert np.abs(got - other).max() / np.abs(ref).max() > 1e-3   # the test can tell them apart
 
 
 def _orders(errors):
