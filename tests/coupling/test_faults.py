@@ -175,6 +175,15 @@ class RogueFirst:
         self.p.close()
         return err
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        for proc in (self.structure, self.broker):
+            if proc.poll() is None:
+                proc.kill()
+        self.p.close()
+
 
 @pytest.mark.parametrize("defect, words", [
     ("version", "protocol version 2 not supported"),
@@ -183,8 +192,7 @@ class RogueFirst:
     ("nan", "'mass2/force' holds a non-finite value at index (0, 1)"),
 ])
 def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
-    rogue = RogueFirst(tmp_path)
-    try:
+    with RogueFirst(tmp_path) as rogue:
         # initialize() already sent the correct initial loads; window 0 comes broken.
         if defect == "version":
             raw = bytearray(encode(rogue.loads()))
@@ -197,10 +205,6 @@ def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
         elif defect == "nan":
             rogue.send(encode(rogue.loads(force=np.array([[0.0, np.nan, 0.0]]))))
         err = rogue.finish()
-    finally:
-        for proc in (rogue.structure, rogue.broker):
-            if proc.poll() is None:
-                proc.kill()
     assert rogue.structure.returncode == 1
     assert words in err, err
     assert "Traceback" not in err
@@ -301,15 +305,10 @@ def test_a_second_process_under_a_taken_name_is_refused_and_the_run_goes_on(tmp_
 
 
 def test_a_participant_that_stops_early_is_named(tmp_path):
-    rogue = RogueFirst(tmp_path)
-    try:
+    with RogueFirst(tmp_path) as rogue:
         with pytest.raises(Exception, match="finalized at t = 0 s, before the end time 1 s"):
             rogue.p.finalize()
         err = rogue.finish()
-    finally:
-        for proc in (rogue.structure, rogue.broker):
-            if proc.poll() is None:
-                proc.kill()
     assert rogue.structure.returncode == 1
     assert "mass1 finalized at t = 0 s, before the end time 1 s" in err
 
