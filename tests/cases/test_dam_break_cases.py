@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from broker.results import open_results, read_status
+from tests.coupling.conftest import assert_documented
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -44,6 +45,7 @@ def test_dam_break_2d_runs_without_a_structure_process(tmp_path):
         front = (f["fluid/extent_max"][:, 0] + 0.5 * 0.05) / 1.0   # Z = x/a, a = 1 m
         assert f["probes/time"].shape == f["probes/wall_pressure"].shape == t.shape
         lost = f["fluid/lost"][:]
+        assert_documented(f)
     # 50 Hz sampling over 0.3 s, plus the final window's sample.
     assert 15 <= t.size <= 17 and abs(t[-1] - 0.3) < 1e-12
     assert np.all(np.diff(front) >= -1e-9)            # the surge only advances

@@ -100,3 +100,18 @@ def partitioned_explicit(dts, serial: bool, u0=1.0):
         u1, v1, a1, u2, v2, a2, f_prev = u1n, v1n, a1n, u2n, v2n, a2n, f_new
         out.append((u1, u2, v1, v2))
     return np.array(out)
+
+
+def assert_documented(f: h5py.File) -> None:
+    """Every dataset of a results file is named in docs/results.md (names as placeholders)."""
+    import re
+    doc = (ROOT / "docs" / "results.md").read_text()
+    names = []
+    f.visit(lambda n: names.append(n) if isinstance(f[n], h5py.Dataset) else None)
+    placeholder = {"coupling": "<participant>", "bodies": "<body>", "participants": "<name>",
+                   "probes": "<name>"}
+    for n in names:
+        generic = re.sub(r"^(coupling|bodies|participants)/[^/]+/",
+                         lambda m: f"{m.group(1)}/{placeholder[m.group(1)]}/", n)
+        generic = re.sub(r"^probes/(?!time$)[^/]+$", "probes/<name>", generic)
+        assert f"`/{generic}`" in doc, n

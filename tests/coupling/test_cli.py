@@ -7,7 +7,7 @@ import re
 from broker.case import load_case
 from broker.cli import build_parser
 
-from .conftest import ROOT, cosim
+from .conftest import ROOT, assert_documented, cosim
 
 
 def compose_commands() -> dict[str, list[str]]:
@@ -72,15 +72,6 @@ def test_results_file_holds_the_manifest_and_the_documented_layout(tmp_path):
         for who in ("mass1", "mass2"):
             for col in COUPLING_COLUMNS:
                 assert f[f"coupling/{who}/{col}"].shape == (5,)
-        # every dataset the run wrote is named in docs/results.md
-        doc = (ROOT / "docs" / "results.md").read_text()
-        names = []
-        f.visit(lambda n: names.append(n) if isinstance(f[n], h5py.Dataset) else None)
-        placeholder = {"coupling": "<participant>", "bodies": "<body>",
-                       "participants": "<name>"}
-        for n in names:
-            generic = re.sub(r"^(coupling|bodies|participants)/[^/]+/",
-                             lambda m: f"{m.group(1)}/{placeholder[m.group(1)]}/", n)
-            assert f"`/{generic}`" in doc, n
+        assert_documented(f)
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["state"] == "completed" and status["windows"] == 5
