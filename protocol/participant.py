@@ -96,7 +96,6 @@ class Participant:
         self.join_timeout = join_timeout
         self._abort_reason: str | None = None
         self._ctl: queue.SimpleQueue = queue.SimpleQueue()
-        self._data: queue.SimpleQueue = queue.SimpleQueue()
         self._members: set[str] = set()
         self._finished = False
         self._started = False
@@ -107,8 +106,11 @@ class Participant:
         self._subs = [
             s.declare_subscriber(self.keys.control(name), self._on_control),
             s.declare_subscriber(self.keys.broadcast, self._on_control),
-            s.declare_subscriber(self.keys.data(name), self._on_data),
         ]
+        # Data arrive through a Rust-side FIFO read by the solver's thread itself: no Python
+        # callback thread has to take the GIL for every message.
+        self._data_sub = s.declare_subscriber(self.keys.data(name),
+                                              zenoh.handlers.FifoChannel(1024))
         self._alive_sub = s.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
                                                             history=True)
         self._token = s.liveliness().declare_token(self.keys.alive(name))
@@ -131,17 +133,14 @@ class Participant:
         try:
             msg = decode(sample.payload.to_bytes())
         except ProtocolError as e:
-            self._abort_reason = self._abort_reason or f"malformed control message: {e}"
+            self._set_abort(f"malformed control message: {e}")
             return
         if msg.run_id != self.run_id:
             return
         if msg.type == MsgType.ABORT and msg.sender == "broker":
             reason = (msg.meta or {}).get("reason", "no reason given")
-            self._abort_reason = self._abort_reason or f"{reason}"
+            self._set_abort(reason)
         self._ctl.put(msg)
-
-    def _on_data(self, sample: zenoh.Sample) -> None:
-        self._data.put(sample.payload.to_bytes())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         who = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -151,12 +150,22 @@ class Participant:
         self._members.discard(who)
         if self._finished or not self._started:
             if who == "broker" and not self._finished:
-                self._abort_reason = self._abort_reason or "the broker disappeared"
+                self._set_abort("the broker disappeared")
             return
         if who == "broker" or who == getattr(self, "peer", None):
             what = "the broker" if who == "broker" else f"participant {who!r}"
-            self._abort_reason = self._abort_reason or (
-                f"{what} disappeared (its process died or lost its connection)")
+            self._set_abort(f"{what} disappeared (its process died or lost its connection)")
+
+    def _set_abort(self, reason: str) -> None:
+        """Record why the run must stop and wake the solver's thread if it waits for data
+        (an empty sample on its own data key: the FIFO it blocks on has no timeout)."""
+        if self._abort_reason is None:
+            self._abort_reason = reason
+        try:
+            if self._session is not None:
+                self._session.put(self.keys.data(self.name), b"")
+        except Exception:  # noqa: BLE001 - the session may be closing
+            pass
 
     # ---------------------------------------------------------------- blocking helpers
     def _check_abort(self) -> None:
@@ -165,13 +174,13 @@ class Participant:
 
     def _wait_data(self) -> bytes:
         """The next data message; no time limit (the peer may compute for long), but the
-        wait ends at once if the run is aborted or the peer or the broker disappears."""
+        wait ends at once if the run is aborted or the peer or the broker disappears
+        (`_set_abort` wakes it)."""
         while True:
             self._check_abort()
-            try:
-                return self._data.get(timeout=_POLL)
-            except queue.Empty:
-                pass
+            payload = self._data_sub.recv().payload.to_bytes()
+            if payload:
+                return payload
 
     def _wait_control(self, types: tuple[MsgType, ...], timeout: float, what: str,
                       resend=None) -> Message:
