@@ -42,7 +42,6 @@ COUPLING_COLUMNS = {
 def software_versions() -> dict:
     import numba
     import scipy
-    import zenoh  # noqa: F401
 
     from protocol import __version__
     from importlib.metadata import version, PackageNotFoundError

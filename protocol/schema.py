@@ -8,7 +8,7 @@ host) is just as strict. Errors name the file and the dotted key and say what wa
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 

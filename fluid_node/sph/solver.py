@@ -7,7 +7,6 @@ specialised kernels in scheme.py, particle generation in geometry.py.
 from __future__ import annotations
 
 import math
-import os
 import time as _time
 
 import numba as nb

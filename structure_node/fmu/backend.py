@@ -21,9 +21,7 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 
