@@ -402,28 +402,12 @@ def local_mass_add(prop, scale, K):
             K[vz[i], vz[j]] += c * mz[i][j]
 
 
-@njit(cache=True)
-def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale, Tsa, Tsb,
-                    cM, cC, cK, K_out, m33, GT, Ka, KB, Kloc, v12):
-    """Iteration matrix of element e (12 x 12, global, nodes a then b):
-
-        cK * K_tangent Ts + cC * beta_R * K_material + (cM + cC alpha_R) * M
-
-    K_tangent is the exact derivative of the force of element_residual with respect to the
-    nodal translations and spins (elastic part, frame rotation of the internal and inertia
-    forces, line-load end moments); the rotation columns are chained with Ts =
-    d(spin)/d(increment). Left out: the configuration dependence of the damping forces (it
-    only slows convergence, the converged answer is that of element_residual)."""
-    prop = eprop[e]
-    EA = eprop[e, P_EA]
-    Rr = m33[2]
-    vl = v12[0]
-    al = v12[1]
-    floc = v12[2]
-    fm = v12[3]
-    l0 = eprop[e, P_L0]
-    alphaR = eprop[e, P_ALPHA]
-    betaR = eprop[e, P_BETA]
+@njit(cache=True, inline="always")
+def corotated_frame(a, b, state, aux):
+    """Co-rotated frame of the element from node a to node b, shared by the residual and
+    the tangent: its length ln (and 1/ln), the frame's columns r1 (chord), r2, r3 and
+    quaternion (w, x, y, z), and the local nodal rotation vectors ta, tb
+    (log of conj(q_frame) * q_section). aux as in element_residual."""
     d0 = state[b, S_X] - state[a, S_X]
     d1 = state[b, S_X + 1] - state[a, S_X + 1]
     d2 = state[b, S_X + 2] - state[a, S_X + 2]
@@ -476,6 +460,34 @@ def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_s
     ta0, ta1, ta2 = quat_log(w, x, y, z)
     w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[b, 0], aux[b, 1], aux[b, 2], aux[b, 3])
     tb0, tb1, tb2 = quat_log(w, x, y, z)
+    return (ln, il, r10, r11, r12, r20, r21, r22, r30, r31, r32, fw, fx, fy, fz,
+            ta0, ta1, ta2, tb0, tb1, tb2)
+
+
+@njit(cache=True)
+def element_tangent(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_scale, Tsa, Tsb,
+                    cM, cC, cK, K_out, m33, GT, Ka, KB, Kloc, v12):
+    """Iteration matrix of element e (12 x 12, global, nodes a then b):
+
+        cK * K_tangent Ts + cC * beta_R * K_material + (cM + cC alpha_R) * M
+
+    K_tangent is the exact derivative of the force of element_residual with respect to the
+    nodal translations and spins (elastic part, frame rotation of the internal and inertia
+    forces, line-load end moments); the rotation columns are chained with Ts =
+    d(spin)/d(increment). Left out: the configuration dependence of the damping forces (it
+    only slows convergence, the converged answer is that of element_residual)."""
+    prop = eprop[e]
+    EA = eprop[e, P_EA]
+    Rr = m33[2]
+    vl = v12[0]
+    al = v12[1]
+    floc = v12[2]
+    fm = v12[3]
+    l0 = eprop[e, P_L0]
+    alphaR = eprop[e, P_ALPHA]
+    betaR = eprop[e, P_BETA]
+    (ln, il, r10, r11, r12, r20, r21, r22, r30, r31, r32, fw, fx, fy, fz,
+     ta0, ta1, ta2, tb0, tb1, tb2) = corotated_frame(a, b, state, aux)
     # local components of the width axes
     pa0 = r10 * aux[a, 4] + r11 * aux[a, 5] + r12 * aux[a, 6]
     pa1 = r20 * aux[a, 4] + r21 * aux[a, 5] + r22 * aux[a, 6]
@@ -932,58 +944,8 @@ def element_residual(e, a, b, state, vel_col, acc_col, aux, eprop, eqline, line_
     l0 = eprop[e, P_L0]
     alphaR = eprop[e, P_ALPHA]
     betaR = eprop[e, P_BETA]
-    d0 = state[b, S_X] - state[a, S_X]
-    d1 = state[b, S_X + 1] - state[a, S_X + 1]
-    d2 = state[b, S_X + 2] - state[a, S_X + 2]
-    ln = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    il = 1.0 / ln
-    r10 = d0 * il
-    r11 = d1 * il
-    r12 = d2 * il
-    q0 = 0.5 * (aux[a, 4] + aux[b, 4])
-    q1 = 0.5 * (aux[a, 5] + aux[b, 5])
-    q2 = 0.5 * (aux[a, 6] + aux[b, 6])
-    c0 = r11 * q2 - r12 * q1
-    c1 = r12 * q0 - r10 * q2
-    c2 = r10 * q1 - r11 * q0
-    ic = 1.0 / math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-    r30 = c0 * ic
-    r31 = c1 * ic
-    r32 = c2 * ic
-    r20 = r31 * r12 - r32 * r11
-    r21 = r32 * r10 - r30 * r12
-    r22 = r30 * r11 - r31 * r10
-    # frame quaternion (Shepperd on the matrix with columns r1, r2, r3)
-    tr = r10 + r21 + r32
-    if tr >= r10 and tr >= r21 and tr >= r32:
-        fw = 0.5 * math.sqrt(1.0 + tr)
-        f = 0.25 / fw
-        fx = (r22 - r31) * f
-        fy = (r30 - r12) * f
-        fz = (r11 - r20) * f
-    elif r10 >= r21 and r10 >= r32:
-        fx = 0.5 * math.sqrt(1.0 + r10 - r21 - r32)
-        f = 0.25 / fx
-        fw = (r22 - r31) * f
-        fy = (r20 + r11) * f
-        fz = (r30 + r12) * f
-    elif r21 >= r32:
-        fy = 0.5 * math.sqrt(1.0 - r10 + r21 - r32)
-        f = 0.25 / fy
-        fw = (r30 - r12) * f
-        fx = (r20 + r11) * f
-        fz = (r31 + r22) * f
-    else:
-        fz = 0.5 * math.sqrt(1.0 - r10 - r21 + r32)
-        f = 0.25 / fz
-        fw = (r11 - r20) * f
-        fx = (r30 + r12) * f
-        fy = (r31 + r22) * f
-    # local nodal rotations: conj(q_frame) * q_section
-    w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[a, 0], aux[a, 1], aux[a, 2], aux[a, 3])
-    ta0, ta1, ta2 = quat_log(w, x, y, z)
-    w, x, y, z = quat_mul(fw, -fx, -fy, -fz, aux[b, 0], aux[b, 1], aux[b, 2], aux[b, 3])
-    tb0, tb1, tb2 = quat_log(w, x, y, z)
+    (ln, il, r10, r11, r12, r20, r21, r22, r30, r31, r32, fw, fx, fy, fz,
+     ta0, ta1, ta2, tb0, tb1, tb2) = corotated_frame(a, b, state, aux)
     # local components of the width axes
     pa0 = r10 * aux[a, 4] + r11 * aux[a, 5] + r12 * aux[a, 6]
     pa1 = r20 * aux[a, 4] + r21 * aux[a, 5] + r22 * aux[a, 6]
