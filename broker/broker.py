@@ -37,7 +37,6 @@ class Member:
     joined: bool = False
     interface: dict | None = None
     done: bool = False
-    alive: bool = False
     last_time: float = 0.0
     windows: int = 0
     not_converged: int = 0
@@ -215,7 +214,6 @@ class Broker:
             m = self.members.get(who)
             if m is None:
                 return
-            m.alive = up
             if not up and m.joined and not m.done:
                 raise RunFailed(f"participant {who!r} ({m.node}) disappeared: its process died "
                                 f"or lost its connection")

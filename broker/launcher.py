@@ -180,8 +180,8 @@ class Launcher:
             p.wait()
 
     def _cause(self, codes: dict[str, int], first_failure) -> str:
-        killed = [n for n, rc in codes.items() if rc is not None and rc < 0 and
-                  not (first_failure and first_failure[0] != n and rc == -signal.SIGKILL)]
+        # Deaths by signal that the launcher did not cause itself.
+        killed = [n for n, rc in codes.items() if rc < 0 and n not in self.killed_by_launcher]
         if first_failure and first_failure[1] < 0:
             n = first_failure[0]
             hint = ("; results.h5 holds the windows up to its last flush (open it with "

@@ -225,7 +225,7 @@ class Participant:
         if "error" in msg.meta:
             raise JoinRefused(msg.meta["error"])
         meta = msg.meta
-        self.config = meta
+        self.config = meta   # run, coupling and section as the broker sent them
         self.settings = CouplingSettings.from_meta(meta["coupling"], meta["run"])
         names = self.settings.participants
         self.role = "first" if self.name == names[0] else "second"
@@ -306,7 +306,6 @@ class Participant:
         self._write_ckpt = s.implicit
         self._read_ckpt = False
         self.not_converged_windows = 0
-        self.iterations_total = 0
         self.initial_data = {}
         self._initial_sent = True
         self._clock = time.perf_counter()
@@ -426,7 +425,6 @@ class Participant:
             flags = (FLAG_CONVERGED if converged else FLAG_ITERATE) | \
                 (FLAG_NOT_CONVERGED if limit_hit else 0)
             self._send_bodies(k, i, self.t, dt, send, flags=flags, meta={"residual": residual})
-        self.iterations_total += 1
         if converged:
             # Fixed windows: t = k * window, no summed drift. Either way a remainder below
             # 1e-9 of the window is rounding, not a window of its own: snap to the end.
