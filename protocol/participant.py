@@ -445,8 +445,8 @@ class Participant:
             self.iteration += 1
             self._read_ckpt = True
         self._records = {}
+        self._out = {}
         if self.role == "second":
-            self._out = {}
             if self.peer is not None and self.is_coupling_ongoing():
                 if self.settings.scheme == "parallel-explicit":
                     self._in = self._receive_bodies(k, 0)
@@ -455,7 +455,6 @@ class Participant:
                     self._window_dt = self._last_dt
         else:
             self._window_dt = dt
-            self._out = {}
         self._clock = time.perf_counter()
 
     def finalize(self) -> None:
