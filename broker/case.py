@@ -61,6 +61,12 @@ COUPLING = Table({
                                    expect="zero or positive"),
     "iqn_reuse_windows": optional(int, 0, "IQN-ILS: earlier windows whose columns are reused",
                                   check=non_negative, expect="zero or positive"),
+    "stall_timeout": optional(float, 0.0, "watchdog: a participant (or the broker) that "
+                              "completes no window for this long stops the run, naming it and "
+                              "its window; 0 chooses it from the run's own window times "
+                              "(120 s until the first window is done, then the larger of 30 s "
+                              "and 20 x the slowest window so far)", unit="s",
+                              check=non_negative, expect="zero or positive"),
 })
 
 NETWORK = Table({
