@@ -13,6 +13,7 @@ import numpy as np
 
 from broker.results import open_results, read_status
 from tests.coupling.conftest import assert_documented
+from tests.fluid.cases import DATA
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,7 +30,7 @@ def run_case(name: str, out: Path, *sets: str) -> None:
 def martin_moyce(T):
     """Z = x/a of the surge front against T = t sqrt(2g/a), both columns of Martin & Moyce."""
     import csv
-    data = Path(ROOT.parent / "shared" / "data" / "martin_moyce_1952_pysph.csv")
+    data = DATA / "martin_moyce_1952_pysph.csv"
     rows = [r for r in csv.DictReader(l for l in open(data) if not l.startswith("#"))]
     pts = sorted((float(r["T"]), float(r["Z"])) for r in rows)
     return np.interp(T, [p[0] for p in pts], [p[1] for p in pts])

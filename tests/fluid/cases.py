@@ -2,14 +2,12 @@
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
 
-DATA = Path(os.environ.get("COSIM_SHARED_DATA", Path(__file__).resolve().parents[3] / "shared" / "data"))
-if not DATA.exists():
-    DATA = Path("/work/shared/data")
+# Published experimental data, kept in the repository (sources in its README.md).
+DATA = Path(__file__).resolve().parents[2] / "cases" / "data"
 
 
 def dam_break_2d(a=0.25, res=20, coefsound=20.0, cfl=0.2, length=5.5, **extra):

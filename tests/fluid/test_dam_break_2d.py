@@ -5,9 +5,7 @@ import pytest
 
 from fluid_node.sph import FluidSolver
 
-from .cases import DATA, dam_break_2d, experiment_band, nearest_experiment_error, run_front
-
-pytestmark = pytest.mark.skipif(not DATA.exists(), reason="shared experiment data not present")
+from .cases import dam_break_2d, experiment_band, nearest_experiment_error, run_front
 
 A = 0.25
 # Published range both experiments cover with our 5.5 a tank (the front hits the far wall
