@@ -2,13 +2,25 @@
 
 It runs an embedded Zenoh router (or joins an external one), waits for the participants the
 case names, checks their protocol version and interfaces, hands each its case section, says
-START, watches liveliness, writes every completed window into results.h5, and on any failure
-(a participant's ABORT, a participant that disappears, a timeout, Ctrl-C) tells everyone to
-stop, closes the file and leaves a one-line cause in `status.json` beside it.
+START, watches liveliness and progress, writes every completed window into results.h5, and
+on any failure (a participant's ABORT, a participant that disappears or stalls, a results
+file that cannot be written, a signal) tells everyone to stop, closes the file and leaves a
+one-line cause in `status.json` beside it.
+
+Only well-formed control messages of the run's own processes are acted on: each is bounded
+in size before it is copied out of Zenoh, decoded, checked against its type's schema and
+its sender's pid; anything else is dropped with a warning and never stops the run.
+
+The watchdog: every participant beats once a second saying which window it is in and
+whether it computes or waits; the broker beats every 0.5 s (participants pause when it goes
+silent, and stop when it stays silent past the limit). A participant that completes no
+window for `coupling.stall_timeout` stops the run, and the cause names the process that
+holds it up: the one computing, or the one that stopped beating.
 """
 from __future__ import annotations
 
 import json
+import math
 import queue
 import signal
 import sys
@@ -18,16 +30,40 @@ from pathlib import Path
 
 import zenoh
 
-from protocol.messages import PROTOCOL_VERSION, Message, MsgType, ProtocolError, decode, encode
-from protocol.session import Keys, open_session, session_config
+from protocol.messages import (MAX_CONTROL_BYTES, PROTOCOL_VERSION, Message, MsgType,
+                               ProtocolError, check_control, decode, encode)
+from protocol.runner import signal_cause
+from protocol.session import Keys
 
 from .results import ResultsWriter
+try:  # TEMP until results.py lands
+    from .results import ResultsWriteError
+except ImportError:
+    ResultsWriteError = OSError
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+BEAT_S = 0.5              # s between the broker's heartbeats
+# A participant whose token goes away is given this long for its ABORT (sent just before
+# it closed its session, possibly on another route) to arrive with the real reason.
+DISAPPEARED_GRACE_S = 1.0
+# Watchdog limits chosen from the run's own window times (coupling.stall_timeout = 0).
+STALL_BEFORE_FIRST_WINDOW_S = 300.0   # the first window may include Numba compiles
+STALL_MIN_S = 30.0
+STALL_WINDOWS = 20.0                  # x the slowest window so far (the first one excepted)
+MAX_QUEUED_BYTES = 256 * 2 ** 20      # events waiting for the main thread
+MAX_WARNINGS = 20
 
 
 class RunFailed(Exception):
     pass
+
+
+class RunStopped(Exception):
+    """A signal stopped the broker; `state` is "interrupted" (the user) or "failed"."""
+
+    def __init__(self, state: str, cause: str):
+        super().__init__(cause)
+        self.state = state
 
 
 @dataclass
@@ -44,29 +80,40 @@ class Member:
     wait_s: float = 0.0
     overlap_s: float = 0.0   # the participant's own work done while it waited
     info: dict = field(default_factory=dict)
+    seen: bool = False       # its liveliness token has appeared (its session is open)
+    gone_at: float | None = None   # when its token went away
+    progress_at: float = 0.0       # when it last completed a window (or the run started)
+    slowest_s: float = 0.0         # its slowest window's wall time, window 0 excepted
+    first_s: float = 0.0           # its window 0's wall time
+    beat: dict | None = None       # its last heartbeat
+    beat_at: float | None = None
+
+    def describe(self) -> str:
+        return f"the {self.node} process {self.name!r}" + (
+            f" (pid {self.info['pid']})" if self.info.get("pid") else "")
 
 
 class Broker:
     def __init__(self, case: dict, *, case_source: str, run_id: str, out_dir: Path,
-                 listen: str | None, router: str | None, command: list[str]):
+                 session: zenoh.Session, command: list[str]):
+        """session: the broker's Zenoh session, opened (router first) before anything slow
+        such as validating the case, so that participants find it on a loaded machine."""
         self.case = case
         self.coupling_summary = None
         self.run_started = time.monotonic()
         self.keys = Keys(run_id)
         self.run_id = run_id
         self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         names = case["coupling"]["participants"]
         self.members = {n: Member(n, case[n]["node"]) for n in names}
         self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self._queued_bytes = 0
+        self._warnings = 0
+        self._stop: RunStopped | None = None
         self.start_sent = False
-        if router:
-            conf = session_config("peer", connect=[router], listen=[])
-        else:
-            conf = session_config("router", listen=[listen])
-        # The session first: a broker that cannot listen must not have replaced the results
-        # of an earlier run in the same folder.
-        self.session = open_session(conf)
+        self.session = session
+        self.started = time.monotonic()
+        self.windows_done = 0
         self.writer = ResultsWriter(self.out_dir / "results.h5", run_id=run_id, case=case,
                                     case_source=case_source, command=command,
                                     flush_interval=case["output"]["flush_interval"])
@@ -75,11 +122,23 @@ class Broker:
                       s.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
                                                         history=True)]
         self._token = s.liveliness().declare_token(self.keys.alive("broker"))
-        self.started = time.monotonic()
-        self.windows_done = 0
+        self._last_beat = 0.0
+
+    def stop_on(self, signum: int) -> None:
+        """Signal handler: the main loop stops at its next turn (within 0.2 s) with the cause;
+        raising from the handler could land inside an HDF5 write."""
+        if self._stop is None:
+            state, cause = signal_cause(signum, "the broker")
+            self._stop = RunStopped(state, cause)
 
     # Zenoh callbacks only enqueue: all decisions happen on the main thread.
     def _on_message(self, sample):
+        size = len(sample.payload)
+        if size > MAX_CONTROL_BYTES or self._queued_bytes + size > MAX_QUEUED_BYTES:
+            # refused before it is copied out of Zenoh (the main thread counts the warning)
+            self.events.put(("oversize", size))
+            return
+        self._queued_bytes += size
         self.events.put(("msg", sample.payload.to_bytes()))
 
     def _on_alive(self, sample):
@@ -91,7 +150,16 @@ class Broker:
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _abort_all(self, reason: str) -> None:
-        self._send(self.keys.broadcast, MsgType.ABORT, {"reason": reason})
+        try:
+            self._send(self.keys.broadcast, MsgType.ABORT, {"reason": reason[:4000]})
+        except Exception as e:  # noqa: BLE001 - the session may be gone; still close the file
+            self._warn(f"could not tell the participants to stop: {e}")
+
+    def _warn(self, text: str) -> None:
+        self._warnings += 1
+        if self._warnings <= MAX_WARNINGS:
+            print(f"cosim: warning: {text}" + (" (further warnings are only counted)" if
+                  self._warnings == MAX_WARNINGS else ""), file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:
@@ -107,9 +175,13 @@ class Broker:
             cause = str(e)
             self._abort_all(cause)
             return EXIT_FAILED
+        except RunStopped as e:
+            state, cause = e.state, str(e)
+            self._abort_all(cause)
+            return EXIT_INTERRUPTED if e.state == "interrupted" else EXIT_FAILED
         except KeyboardInterrupt:
-            state, cause = "interrupted", "interrupted by the user"
-            self._abort_all("the run was interrupted (Ctrl-C)")
+            state, cause = "interrupted", "interrupted by the user (Ctrl-C)"
+            self._abort_all(cause)
             return EXIT_INTERRUPTED
         except Exception as e:  # noqa: BLE001 - a broker bug must still stop everyone
             import traceback
@@ -123,10 +195,8 @@ class Broker:
                 self.writer.close(status)
             except Exception as e:  # noqa: BLE001
                 print(f"cosim: warning: closing results.h5 failed: {e}", file=sys.stderr)
-            (self.out_dir / "status.json").write_text(json.dumps(
-                {"state": state, "cause": cause, "windows": self.windows_done,
-                 "wall_s": round(time.monotonic() - self.started, 3),
-                 "coupling": self.coupling_summary}) + "\n")
+            write_status(self.out_dir, state, cause, self.windows_done,
+                         time.monotonic() - self.started, self.coupling_summary)
             time.sleep(0.1)  # let the STOP/ABORT leave before the router goes
             try:
                 self._token.undeclare()
@@ -137,10 +207,32 @@ class Broker:
                 print(f"cosim: error: {cause}", file=sys.stderr, flush=True)
 
     def _next_event(self, timeout: float):
+        if self._stop is not None:
+            raise self._stop
         try:
-            return self.events.get(timeout=timeout)
+            ev = self.events.get(timeout=timeout)
         except queue.Empty:
-            return None
+            ev = None
+        if self._stop is not None:   # a signal's cause wins over what it made happen
+            raise self._stop
+        if ev is not None and ev[0] == "msg":
+            self._queued_bytes -= len(ev[1])
+        return ev
+
+    def _beat(self, now: float) -> None:
+        if now - self._last_beat >= BEAT_S:
+            self._last_beat = now
+            self._send(self.keys.broadcast, MsgType.HEARTBEAT,
+                       {"stall_timeout": self.stall_limit()})
+
+    def _check_gone(self, now: float) -> None:
+        """A participant whose token went away and whose ABORT did not follow in time."""
+        for m in self.members.values():
+            if m.gone_at is not None and now - m.gone_at >= DISAPPEARED_GRACE_S:
+                when = "during start-up" if not self.start_sent else \
+                    f"in window {m.windows}"
+                raise RunFailed(f"participant {m.name!r} ({m.node}) disappeared {when}: its "
+                                f"process died or lost its connection")
 
     def _join_phase(self) -> None:
         deadline = time.monotonic() + self.case["run"]["join_timeout"]
@@ -159,12 +251,15 @@ class Broker:
             ev = self._next_event(min(left, 0.2))
             if ev is not None:
                 self._handle(ev, joining=True)
+            self._check_gone(time.monotonic())
         bodies = self._check_interfaces()
         self.writer.declare({m.name: {k: tuple(v) for k, v in m.interface["outputs"].items()}
                              for m in self.members.values()})
         self._send(self.keys.broadcast, MsgType.START, {"bodies": bodies})
         self.start_sent = True
         self.run_started = time.monotonic()
+        for m in self.members.values():
+            m.progress_at = self.run_started
         print(f"cosim: run {self.run_id}: {', '.join(self.members)} joined; started",
               flush=True)
 
@@ -230,17 +325,67 @@ class Broker:
             ev = self._next_event(0.2)
             if ev is not None:
                 self._handle(ev, joining=False)
-            self.writer.maybe_flush()   # also when windows are slow: rows never wait long
+            self._write(self.writer.maybe_flush)   # also when windows are slow
             now = time.monotonic()
+            self._beat(now)
+            self._check_gone(now)
+            self._check_stalls(now)
             if now - last_print >= interval:
                 last_print = now
                 self._progress(end)
+        self._write(self.writer.flush)
         self._progress(end)
         bad = max(m.not_converged for m in self.members.values())  # both sides count them
         if bad:
             print(f"cosim: warning: {bad} window(s) reached coupling.max_iterations without "
                   f"converging (see coupling/*/converged in results.h5)", file=sys.stderr,
                   flush=True)
+
+    def _write(self, action, *args) -> None:
+        """Any failure to write the results file stops the run, naming it."""
+        try:
+            action(*args)
+        except ResultsWriteError as e:
+            raise RunFailed(str(e)) from None
+
+    # ------------------------------------------------------------------ watchdog
+    def stall_limit(self) -> float:
+        """coupling.stall_timeout, or (0) a limit chosen from the run's own window times."""
+        given = self.case["coupling"].get("stall_timeout", 0.0)
+        if given > 0:
+            return given
+        done = [m for m in self.members.values() if m.windows]
+        if not done:
+            return STALL_BEFORE_FIRST_WINDOW_S
+        slowest = max(m.slowest_s if m.windows > 1 else m.first_s for m in done)
+        return max(STALL_MIN_S, STALL_WINDOWS * slowest)
+
+    def _check_stalls(self, now: float) -> None:
+        limit = self.stall_limit()
+        stalled = [m for m in self.members.values()
+                   if not m.done and now - m.progress_at > limit]
+        if not stalled:
+            return
+        how = (f"coupling.stall_timeout = {limit:g} s" if self.case["coupling"].get(
+            "stall_timeout", 0.0) > 0 else f"the watchdog's limit, {limit:.0f} s, chosen from "
+            f"the window times; set coupling.stall_timeout to change it")
+        live = [m for m in self.members.values() if not m.done]
+        silent = [m for m in live if m.beat_at is None or now - m.beat_at > limit]
+        if silent:
+            m = silent[0]
+            since = "never beat" if m.beat_at is None else \
+                f"sent no heartbeat for {now - m.beat_at:.0f} s"
+            raise RunFailed(f"{m.describe()} made no progress in window {m.windows} and "
+                            f"{since} (frozen, or its solver holds the GIL) ({how})")
+        busy = [m for m in live if (m.beat or {}).get("phase") != "waiting"]
+        m = max(busy, key=lambda b: b.beat.get("phase_s", 0.0)) if busy else stalled[0]
+        beat = m.beat or {}
+        doing = (f"it has been {beat.get('phase', 'computing')} in window "
+                 f"{beat.get('window', m.windows)} for {beat.get('phase_s', 0.0):.0f} s" if busy
+                 else f"every participant waits for another (a message lost?), this one in "
+                      f"window {beat.get('window', m.windows)}")
+        raise RunFailed(f"{m.describe()} holds the run up: no window completed for "
+                        f"{now - stalled[0].progress_at:.0f} s; {doing} ({how})")
 
     def _progress(self, end: float) -> None:
         first = self.members[self.case["coupling"]["participants"][0]]
@@ -249,25 +394,30 @@ class Broker:
         rate = first.windows / elapsed if elapsed > 0 else 0.0
         eta = (end - t) * elapsed / t if t > 0 else float("nan")
         print(f"  t = {t:.6g} / {end:g} s ({100 * t / end:5.1f} %)  windows {first.windows}  "
-              f"{rate:.1f} windows/s  ETA {eta:.0f} s", flush=True)
+              f"{rate:.1f} windows/s  ETA {format_duration(eta)}", flush=True)
 
     def _handle(self, ev, joining: bool) -> None:
         kind, payload = ev
+        if kind == "oversize":
+            self._warn(f"refused a control message of {payload} bytes (the bound is "
+                       f"{MAX_CONTROL_BYTES}, and {MAX_QUEUED_BYTES} queued)")
+            return
         if kind == "alive":
             who, up = payload
             m = self.members.get(who)
             if m is None:
                 return
-            if not up and m.joined and not m.done:
-                raise RunFailed(f"participant {who!r} ({m.node}) disappeared: its process died "
-                                f"or lost its connection")
+            if up:
+                m.seen, m.gone_at = True, None
+            elif not m.done and (m.joined or m.seen):
+                m.gone_at = time.monotonic()   # RunFailed after the grace, unless an ABORT
             return
         try:
             # Outputs may hold NaN on purpose (a probe with no fluid around it); the data
             # plane between solvers is where non-finite values are refused.
-            msg = decode(payload, check_finite=False)
+            msg = check_control(decode(payload, check_finite=False))
         except ProtocolError as e:
-            print(f"cosim: warning: ignored a malformed message: {e}", file=sys.stderr)
+            self._warn(f"dropped a malformed control message: {e}")
             return
         if msg.run_id != self.run_id:
             return
@@ -283,6 +433,10 @@ class Broker:
             self._on_join(m, msg)
             return
         pid = (msg.meta or {}).get("pid")
+        if msg.type == MsgType.HEARTBEAT:   # beats start before JOIN: only the joined count
+            if m.joined and pid == m.info.get("pid"):
+                m.beat, m.beat_at = msg.meta, time.monotonic()
+            return
         if not m.joined or pid != m.info.get("pid"):
             print(f"cosim: warning: ignored {msg.type.name} from a process (pid {pid}) that is "
                   f"not the joined {m.name!r}", file=sys.stderr, flush=True)
@@ -295,12 +449,25 @@ class Broker:
             if windows[0]["window"] != m.windows:
                 raise RunFailed(f"reports from {m.name!r} skip from window {m.windows} to "
                                 f"{windows[0]['window']}: results would have a gap")
+            declared = (m.interface or {}).get("outputs", {})
+            if set(msg.arrays) - set(declared):
+                self._warn(f"dropped a REPORT from {m.name!r} with outputs it never declared: "
+                           f"{sorted(set(msg.arrays) - set(declared))}")
+                return
+            for w in windows:
+                took = w["compute_s"] + w["wait_s"]
+                if w["window"] == 0:
+                    m.first_s = took
+                else:
+                    m.slowest_s = max(m.slowest_s, took)
             m.windows += len(windows)
             m.last_time = windows[-1]["time"]
             m.compute_s += sum(w["compute_s"] for w in windows)
             m.wait_s += sum(w["wait_s"] for w in windows)
             m.overlap_s += sum(w.get("overlap_s", 0.0) for w in windows)
-            self.writer.windows(m.name, windows, msg.arrays, time.monotonic() - self.started)
+            m.progress_at = time.monotonic()
+            self._write(self.writer.windows, m.name, windows, msg.arrays,
+                        time.monotonic() - self.started)
             if m.name == self.case["coupling"]["participants"][0]:
                 self.windows_done = m.windows
         elif msg.type == MsgType.DONE:
@@ -311,7 +478,7 @@ class Broker:
             m.done = True
             m.not_converged = int((msg.meta or {}).get("not_converged_windows", 0))
         elif msg.type == MsgType.ABORT:
-            raise RunFailed((msg.meta or {}).get("reason", f"{m.name} aborted"))
+            raise RunFailed(msg.meta["reason"])
 
     def _on_join(self, m: Member, msg: Message) -> None:
         meta = msg.meta or {}
@@ -341,7 +508,43 @@ class Broker:
             "section": self.case[m.name], "run_id": self.run_id})
 
 
-def install_sigterm_as_interrupt() -> None:
+def format_duration(seconds: float) -> str:
+    """An ETA a person reads: '42 s', '3 min 5 s', '7 h 12 min', '12 d', '> 100 years'."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return "unknown"
+    if seconds >= 100 * 365.25 * 86400:
+        return "> 100 years"
+    s = int(round(seconds))
+    d, s = divmod(s, 86400)
+    h, s = divmod(s, 3600)
+    m, s = divmod(s, 60)
+    if d:
+        return f"{d} d {h} h" if d < 10 else f"{d} d"
+    if h:
+        return f"{h} h {m} min"
+    return f"{m} min {s} s" if m else f"{s} s"
+
+
+def write_status(out_dir: Path, state: str, cause: str, windows: int, wall_s: float,
+                 coupling: dict | None = None) -> None:
+    """status.json beside results.h5 (also written by the launcher for a broker that died).
+    Written to a temporary name and renamed, so a reader never sees half of it."""
+    path = Path(out_dir) / "status.json"
+    tmp = path.with_suffix(".json.tmp")
+    try:
+        tmp.write_text(json.dumps({"state": state, "cause": cause, "windows": windows,
+                                   "wall_s": round(wall_s, 3), "coupling": coupling}) + "\n")
+        tmp.replace(path)
+    except OSError as e:
+        print(f"cosim: warning: cannot write {path}: {e.strerror or e}", file=sys.stderr,
+              flush=True)
+
+
+def install_stop_signals(broker: "Broker | None" = None) -> None:
+    """SIGINT, SIGTERM and SIGHUP stop the broker with a cause that says who sent them."""
     def handler(signum, frame):
-        raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, handler)
+        if broker is None:   # still starting: nothing to close yet
+            raise RunStopped(*signal_cause(signum, "the broker"))
+        broker.stop_on(signum)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, handler)

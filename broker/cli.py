@@ -48,12 +48,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a case key, e.g. coupling.scheme=serial-implicit")
     run.add_argument("--out", help="output directory (default runs/<case>-<time>)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace the results of an earlier run in --out (a folder in use by "
+                          "a running run is refused even so)")
 
     br = sub.add_parser("broker", help="run the broker alone (multi-host runs)")
     br.add_argument("case")
     br.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     br.add_argument("--out", required=True, help="output directory for results.h5")
     br.add_argument("--run-id", default="default", help="run id the participants must use")
+    br.add_argument("--overwrite", action="store_true",
+                    help="replace the results of an earlier run in --out")
     where = br.add_mutually_exclusive_group()
     where.add_argument("--listen", default=None,
                        help="endpoint of the embedded router (default tcp/127.0.0.1:7447; "
@@ -109,30 +114,71 @@ def _dispatch(args, argv) -> int:
             print(f"[<participant>]  node = \"{node}\"")
             print("\n".join("  " + line for line in describe(mod.SECTION, "<participant>")))
         return 0
+    if args.command == "broker":
+        return _broker(args, argv)
     case = load_case(args.case, args.set)
     if args.command == "check":
         print(json.dumps(case, indent=2))
         return 0
     if args.command == "run":
         from .launcher import run
-        return run(args.case, case, args.set, args.out)
-    if args.command == "broker":
-        from protocol.session import check_run_id
-
-        from .broker import Broker, install_sigterm_as_interrupt
-        install_sigterm_as_interrupt()
-        check_run_id(args.run_id)
-        listen = args.listen or (None if args.router else "tcp/127.0.0.1:7447")
-        try:
-            broker = Broker(case, case_source=Path(args.case).read_text(), run_id=args.run_id,
-                            out_dir=Path(args.out), listen=listen, router=args.router,
-                            command=[os.environ.get("COSIM_LAUNCH_COMMAND") or
-                                     shlex.join(["cosim", *argv])])
-        except (ConnectionError, OSError) as e:
-            print(f"cosim: error: broker: {e}", file=sys.stderr)
-            return 1
-        return broker.run()
+        return run(args.case, case, args.set, args.out, overwrite=args.overwrite)
     raise AssertionError(args.command)
+
+
+def _broker(args, argv) -> int:
+    """The broker's start-up, in the order that keeps a loaded machine from failing it:
+    the Zenoh router first (participants retry until it answers), then the output folder,
+    then the slow part (validating the case imports the solvers)."""
+    from protocol.session import Credentials, check_run_id, open_session, session_config
+
+    from .broker import Broker, RunStopped, install_stop_signals
+    from .case import load_case
+    from .outdir import OutputFolderError, OutputLock
+    from .broker import ResultsWriteError
+
+    install_stop_signals(None)     # a signal before the broker exists: KeyboardInterrupt
+    check_run_id(args.run_id)
+    credentials = Credentials.from_env()
+    if args.router:
+        conf = session_config("peer", connect=[args.router], listen=[],
+                              credentials=credentials)
+    else:
+        conf = session_config("router", listen=[args.listen or "tcp/127.0.0.1:7447"],
+                              credentials=credentials, run_id=args.run_id)
+    try:
+        session = open_session(conf, who="broker: ")
+    except ConnectionError as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    lock = None
+    try:
+        lock = OutputLock.inherited(out) or OutputLock.claim(out, run_id=args.run_id,
+                                                            overwrite=args.overwrite)
+        case = load_case(args.case, args.set)
+        broker = Broker(case, case_source=Path(args.case).read_text(), run_id=args.run_id,
+                        out_dir=out, session=session,
+                        command=[os.environ.get("COSIM_LAUNCH_COMMAND") or
+                                 shlex.join(["cosim", *argv])])
+    except (CaseError, OutputFolderError) as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        session.close()
+        return 2
+    except (ResultsWriteError, OSError) as e:
+        print(f"cosim: error: broker: {e}", file=sys.stderr)
+        session.close()
+        return 1
+    except RunStopped as e:
+        print(f"cosim: error: {e} (the broker was starting)", file=sys.stderr)
+        session.close()
+        return 130 if e.state == "interrupted" else 1
+    install_stop_signals(broker)
+    try:
+        return broker.run()
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 if __name__ == "__main__":

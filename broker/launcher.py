@@ -4,6 +4,13 @@ Each child gets its own session (so a Ctrl-C in the terminal reaches only the la
 then stops the children in order) and its own log under <out>/logs/. The launcher watches
 them: when one dies or fails, it waits up to `GRACE_S` for the others to stop on their own
 (they are told through Zenoh), kills any that remain, and prints one line naming the cause.
+
+Before anything starts it takes the output folder (broker.outdir: refused if another run
+holds it, or if it holds an earlier run's results without --overwrite) and makes the run's
+Zenoh credentials, which reach the children through their environment only. A broker that
+is still running when another child died is asked to stop (SIGTERM, with the cause in the
+stop-request file) before it is killed, so it closes results.h5 itself; a broker that was
+killed anyway has its file marked with the cause afterwards, and status.json written.
 """
 from __future__ import annotations
 
@@ -19,9 +26,14 @@ import uuid
 from datetime import datetime
 from pathlib import Path
 
-from protocol.session import free_tcp_port
+from protocol.runner import LAUNCHER_PID_ENV, STOP_REQUEST_ENV
+from protocol.session import CREDENTIALS_ENV, Credentials, free_tcp_port
+
+from .outdir import LOCK_FD_ENV, OutputFolderError, OutputLock
 
 GRACE_S = 5.0
+BROKER_GRACE_S = 1.0   # after another child died: time for the broker to notice by itself
+STOP_REQUEST = ".stop-request"
 
 
 def _die_with_parent() -> None:
@@ -40,10 +52,21 @@ class _StopRequests:
     releasing its waitpid lock, after which every wait() on that child blocks forever (a
     launcher that never exits, seen in the fault tests)."""
     count = 0
+    first: int | None = None
 
     @classmethod
     def handler(cls, signum, frame):
         cls.count += 1
+        if cls.first is None:
+            cls.first = signum
+
+    @classmethod
+    def cause(cls) -> str:
+        if cls.first in (None, signal.SIGINT):
+            return "interrupted by the user (Ctrl-C)"
+        if cls.first == signal.SIGHUP:
+            return "the terminal of cosim run was closed (SIGHUP)"
+        return f"cosim run was stopped by {signal.Signals(cls.first).name}"
 
 
 def default_out_dir(case_path: str) -> Path:
@@ -69,16 +92,31 @@ def _signal_name(rc: int) -> str:
         return f"signal {-rc}"
 
 
+def new_run_id(case_path: str) -> str:
+    run_id = f"{Path(case_path).stem[:40]}-{uuid.uuid4().hex[:8]}"
+    return "".join(c if c.isalnum() or c in "_-" else "_" for c in run_id)
+
+
 class Launcher:
-    def __init__(self, case_path: str, case: dict, overrides: list[str], out_dir: Path):
+    def __init__(self, case_path: str, case: dict, overrides: list[str], out_dir: Path,
+                 run_id: str | None = None, lock: OutputLock | None = None):
         self.case_path = case_path
         self.case = case
         self.overrides = overrides
         self.out = out_dir
+        self.run_id = run_id or new_run_id(case_path)
+        self.lock = lock
+        self.credentials = Credentials.generate(self.run_id)
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.nodes: dict[str, str] = {}
         self.killed_by_launcher: set[str] = set()
+        self.started = time.monotonic()
+        self.stop_request = self.out / STOP_REQUEST
+        try:
+            self.stop_request.unlink()
+        except FileNotFoundError:
+            pass
 
     def _spawn(self, name: str, argv: list[str], progress_to_terminal: bool = False):
         log = self.out / "logs" / f"{name}.log"
@@ -86,18 +124,38 @@ class Launcher:
         cmd = [sys.executable, "-m", "broker.cli", *argv]
         # The broker records the user's command line, not only its own, in the manifest.
         env = dict(os.environ, PYTHONUNBUFFERED="1",
-                   COSIM_LAUNCH_COMMAND=shlex.join(["cosim", *sys.argv[1:]]))
+                   COSIM_LAUNCH_COMMAND=shlex.join(["cosim", *sys.argv[1:]]),
+                   **{CREDENTIALS_ENV: self.credentials.to_env(),
+                      LAUNCHER_PID_ENV: str(os.getpid()),
+                      STOP_REQUEST_ENV: str(self.stop_request.resolve())})
+        keep = ()
+        if name == "broker" and self.lock is not None:
+            # the broker holds the folder's lock too, for as long as it writes there
+            env[LOCK_FD_ENV], keep = str(self.lock.fd), (self.lock.fd,)
+        else:
+            env.pop(LOCK_FD_ENV, None)
         self.procs[name] = subprocess.Popen(
             cmd, stdout=None if progress_to_terminal else fh, stderr=fh,
             stdin=subprocess.DEVNULL, start_new_session=True, env=env,
-            preexec_fn=_die_with_parent)
+            preexec_fn=_die_with_parent, pass_fds=keep)
+        fh.close()
         self.logs[name] = log
+
+    def _request_stop(self, state: str, cause: str) -> None:
+        """Say why the run is being stopped, for the processes about to be signalled."""
+        if self.stop_request.exists():
+            return   # the first reason stands
+        tmp = self.stop_request.with_suffix(".tmp")
+        try:
+            tmp.write_text(json.dumps({"state": state, "cause": cause}))
+            tmp.replace(self.stop_request)
+        except OSError:
+            pass
 
     def start(self) -> None:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         net = self.case["network"]
-        run_id = f"{Path(self.case_path).stem[:40]}-{uuid.uuid4().hex[:8]}"
-        run_id = "".join(c if c.isalnum() or c in "_-" else "_" for c in run_id)
+        run_id = self.run_id
         if net["router"]:
             connect, listen = net["router"], None
         else:
@@ -131,9 +189,13 @@ class Launcher:
         """Watch the children until all have ended; return (exit code, one-line cause)."""
         first_failure: tuple[str, int] | None = None
         failure_at = None
+        asked_broker = False
         while True:
             if _StopRequests.count:
                 self._interrupt()
+                codes = {n: p.returncode for n, p in self.procs.items()}
+                self._write_process_table(codes)
+                self._complete_records(codes, "interrupted", _StopRequests.cause())
                 return 130, f"interrupted; partial results in {self.out / 'results.h5'}"
             codes = {n: p.poll() for n, p in self.procs.items()}
             for n, rc in codes.items():
@@ -141,15 +203,63 @@ class Launcher:
                     first_failure, failure_at = (n, rc), time.monotonic()
             if all(rc is not None for rc in codes.values()):
                 break
-            if failure_at is not None and time.monotonic() - failure_at > GRACE_S:
-                self.killed_by_launcher |= {n for n, rc in codes.items() if rc is None}
-                self._stop_all(signal.SIGKILL)
+            if failure_at is not None:
+                waited = time.monotonic() - failure_at
+                broker = self.procs["broker"]
+                if not asked_broker and waited > BROKER_GRACE_S and broker.poll() is None:
+                    # The broker did not stop by itself (e.g. a participant died before it
+                    # joined): ask it to, with the cause, so it closes results.h5 itself.
+                    asked_broker = True
+                    self._request_stop("failed", self._cause(
+                        {n: (rc if rc is not None else 0) for n, rc in codes.items()},
+                        first_failure, final=False))
+                    try:
+                        os.killpg(broker.pid, signal.SIGTERM)
+                    except ProcessLookupError:
+                        pass
+                if waited > GRACE_S:
+                    self.killed_by_launcher |= {n for n, rc in codes.items() if rc is None}
+                    self._stop_all(signal.SIGKILL)
             time.sleep(0.05)
         codes = {n: p.returncode for n, p in self.procs.items()}
         self._write_process_table(codes)
         if all(rc == 0 for rc in codes.values()):
             return 0, ""
-        return 1, self._cause(codes, first_failure)
+        cause = self._cause(codes, first_failure)
+        self._complete_records(codes, "failed", cause)
+        return 1, cause
+
+    def _complete_records(self, codes: dict[str, int], state: str, cause: str) -> None:
+        """A broker that did not end by itself (killed, or killed by the launcher) could not
+        record how the run ended: do it for it, keeping every row it flushed."""
+        if codes.get("broker") in (0, 1, 130) and (self.out / "status.json").exists():
+            return
+        from .broker import write_status
+        from .results import ResultsWriter, mark_ended
+        path = self.out / "results.h5"
+        status = f"{state}: {cause}"
+        try:
+            if path.exists():
+                mark_ended(path, status)
+            else:   # it died before it created the file
+                ResultsWriter(path, run_id=self.run_id, case=self.case,
+                              case_source=_read_text(self.case_path),
+                              command=["cosim", *sys.argv[1:]]).close(status)
+        except Exception as e:  # noqa: BLE001 - report, never hide the run's own cause
+            print(f"cosim: warning: could not record the run's end in {path}: {e}",
+                  file=sys.stderr, flush=True)
+        if not (self.out / "status.json").exists() or codes.get("broker", 0) < 0:
+            write_status(self.out, state, cause, self._windows_recorded(path),
+                         time.monotonic() - self.started)
+
+    def _windows_recorded(self, path: Path) -> int:
+        try:
+            from .results import open_results
+            with open_results(path) as f:
+                first = self.case["coupling"]["participants"][0]
+                return int(f[f"coupling/{first}/window"].shape[0])
+        except Exception:  # noqa: BLE001
+            return 0
 
     def warnings(self) -> list[str]:
         """Every `cosim: warning:` line the processes logged, so none stays hidden in a log."""
@@ -171,6 +281,7 @@ class Launcher:
 
     def _interrupt(self) -> None:
         # The broker first, so it closes the results file and tells the others.
+        self._request_stop("interrupted", _StopRequests.cause())
         broker = self.procs["broker"]
         if broker.poll() is None:
             os.killpg(broker.pid, signal.SIGTERM)
@@ -186,7 +297,7 @@ class Launcher:
         for p in self.procs.values():
             p.wait()
 
-    def _cause(self, codes: dict[str, int], first_failure) -> str:
+    def _cause(self, codes: dict[str, int], first_failure, final: bool = True) -> str:
         # Deaths by signal that the launcher did not cause itself.
         killed = [n for n, rc in codes.items() if rc < 0 and n not in self.killed_by_launcher]
         if first_failure and first_failure[1] < 0:
@@ -196,7 +307,7 @@ class Launcher:
             return (f"{self._describe(n)} (pid {self.procs[n].pid}) was killed by "
                     f"{_signal_name(first_failure[1])}{hint}")
         status = self.out / "status.json"
-        if status.exists():
+        if final and status.exists():
             try:
                 cause = json.loads(status.read_text()).get("cause")
             except ValueError:
@@ -213,19 +324,28 @@ class Launcher:
         return f"{self._describe(n)} exited with status {codes[n]}; see {self.logs[n]}"
 
 
-def run(case_path: str, case: dict, overrides: list[str], out_dir: str | None) -> int:
-    out = Path(out_dir) if out_dir else default_out_dir(case_path)
+def _read_text(path: str) -> str:
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        return Path(path).read_text()
+    except OSError:
+        return ""
+
+
+def run(case_path: str, case: dict, overrides: list[str], out_dir: str | None,
+        overwrite: bool = False) -> int:
+    out = Path(out_dir) if out_dir else default_out_dir(case_path)
+    run_id = new_run_id(case_path)
+    try:
+        lock = OutputLock.claim(out, run_id=run_id, overwrite=overwrite)
         (out / "logs").mkdir(exist_ok=True)
+    except OutputFolderError as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        return 2
     except OSError as e:
         print(f"cosim: error: cannot create the output folder {str(out)!r}: {e.strerror}",
               file=sys.stderr)
         return 2
-    status = out / "status.json"
-    if status.exists():
-        status.unlink()
-    launcher = Launcher(case_path, case, overrides, out)
+    launcher = Launcher(case_path, case, overrides, out, run_id=run_id, lock=lock)
     started = time.monotonic()
     print(f"cosim: running {case_path} -> {out}/results.h5 (logs in {out}/logs)", flush=True)
     # Ctrl-C, SIGTERM and SIGHUP (a closed terminal) stop the run, read by the watch loop.

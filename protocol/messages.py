@@ -43,6 +43,8 @@ class MsgType(enum.IntEnum):
     DONE = 10       # participant -> broker: reached the end time, finalized
     STOP = 11       # broker -> all: the run is over
     ABORT = 12      # anyone -> all: stop now, with a reason
+    HEARTBEAT = 13  # participant -> broker: where it is; broker -> all: it is alive, and the
+                    # watchdog's limit (see protocol.participant and broker.broker)
 
 
 # Flags of a STATE message: the verdict on the window. The iterate/converged decision rides
@@ -54,6 +56,15 @@ FLAG_NOT_CONVERGED = 4   # with FLAG_CONVERGED: the iteration limit was reached,
 
 class ProtocolError(ValueError):
     """A message was malformed or not what the receiver expected. Nothing was applied."""
+
+
+# Control messages are bounded before they are copied out of Zenoh: a REPORT batches 0.05 s
+# of windows (kilobytes for the repository's cases), so 16 MiB is far above any real one and
+# far below what a flood could use to exhaust the broker's memory.
+MAX_CONTROL_BYTES = 16 * 2 ** 20
+# Data messages carry every body's nodal arrays: 2 x 6 float64 per node, so 64 MiB is about
+# 700,000 interface nodes.
+MAX_DATA_BYTES = 64 * 2 ** 20
 
 
 @dataclass
@@ -223,4 +234,101 @@ def expect(msg: Message, *, run_id: str, types: tuple[MsgType, ...] | MsgType,
                                     f"{msg.arrays[name].shape}, expected {tuple(shape)}")
     if not (np.isfinite(msg.time) and np.isfinite(msg.dt)):
         raise ProtocolError(f"{what}: non-finite time {msg.time} or dt {msg.dt}")
+    return msg
+
+
+# ---------------------------------------------------------------- control-message schema
+# Each control type's JSON part, field -> (accepted Python types, required). Numbers are
+# finite unless the field is in _MAY_BE_INFINITE (a residual of an all-zero state is inf).
+_NUM = (int, float)
+_INT = (int,)
+_STR = (str,)
+_DICT = (dict,)
+_LIST = (list,)
+_MAX_TEXT = 4096
+_CONTROL_SCHEMA: dict[MsgType, dict[str, tuple[tuple, bool]]] = {
+    MsgType.JOIN: {"node": (_STR, True), "protocol_version": (_INT, True),
+                   "software_version": (_STR, False), "host": (_STR, False),
+                   "pid": (_INT, True)},
+    MsgType.CONFIG: {"error": (_STR, False), "run": (_DICT, False), "coupling": (_DICT, False),
+                     "section": (_DICT, False), "run_id": (_STR, False)},
+    MsgType.INTERFACE: {"bodies": (_DICT, True), "outputs": (_DICT, True), "pid": (_INT, True)},
+    MsgType.START: {"bodies": (_DICT, False), "error": (_STR, False)},
+    MsgType.REPORT: {"windows": (_LIST, True), "pid": (_INT, True)},
+    MsgType.DONE: {"time": (_NUM, True), "windows": (_INT, False),
+                   "not_converged_windows": (_INT, False), "pid": (_INT, True)},
+    MsgType.STOP: {},
+    MsgType.ABORT: {"reason": (_STR, True), "pid": (_INT, False)},
+    MsgType.HEARTBEAT: {"pid": (_INT, False), "window": (_INT, False),
+                        "iteration": (_INT, False), "phase": (_STR, False),
+                        "phase_s": (_NUM, False), "stall_timeout": (_NUM, False)},
+}
+_REPORT_ROW = {"window": (_INT, True), "time": (_NUM, True), "dt": (_NUM, True),
+               "iterations": (_INT, True), "residual": (_NUM, True), "converged": (_INT, True),
+               "compute_s": (_NUM, True), "wait_s": (_NUM, True), "overlap_s": (_NUM, False)}
+_MAY_BE_INFINITE = {"residual"}
+PHASES = ("setup", "computing", "waiting", "finalizing")
+
+
+def _check_fields(meta, spec: dict, what: str) -> None:
+    if not isinstance(meta, dict):
+        raise ProtocolError(f"{what}: its JSON part must be an object, got "
+                            f"{type(meta).__name__}")
+    for key, (types, needed) in spec.items():
+        if key not in meta:
+            if needed:
+                raise ProtocolError(f"{what}: field {key!r} is missing")
+            continue
+        v = meta[key]
+        # bool is an int in Python; a JSON true is only accepted where an int flag is meant
+        if not isinstance(v, types) or (isinstance(v, bool) and types is not _INT):
+            raise ProtocolError(f"{what}: field {key!r} must be "
+                                f"{' or '.join(t.__name__ for t in types)}, got "
+                                f"{type(v).__name__}")
+        if isinstance(v, float) and not math.isfinite(v) and key not in _MAY_BE_INFINITE:
+            raise ProtocolError(f"{what}: field {key!r} is not finite ({v})")
+        if isinstance(v, str) and len(v) > _MAX_TEXT:
+            raise ProtocolError(f"{what}: field {key!r} is {len(v)} characters long (at most "
+                                f"{_MAX_TEXT})")
+
+
+def check_control(msg: Message) -> Message:
+    """Check a control message's JSON part against its type's schema (the fields the
+    receiver reads, with their types); raise ProtocolError naming the first defect. Data
+    messages (LOADS, STATE) are checked by `expect` instead."""
+    spec = _CONTROL_SCHEMA.get(msg.type)
+    what = msg.describe()
+    if spec is None:
+        raise ProtocolError(f"{what}: not a control message")
+    meta = {} if msg.meta is None else msg.meta
+    _check_fields(meta, spec, what)
+    if msg.type == MsgType.JOIN and meta["pid"] <= 0:
+        raise ProtocolError(f"{what}: field 'pid' must be positive")
+    if msg.type == MsgType.INTERFACE:
+        for body, n in meta["bodies"].items():
+            if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
+                raise ProtocolError(f"{what}: body {body!r} has node count {n!r}, expected a "
+                                    f"positive integer or null")
+        for path, shape in meta["outputs"].items():
+            if not isinstance(shape, list) or not all(
+                    isinstance(d, int) and not isinstance(d, bool) and d >= 1 for d in shape):
+                raise ProtocolError(f"{what}: output {path!r} has shape {shape!r}, expected a "
+                                    f"list of positive integers")
+    if msg.type == MsgType.REPORT:
+        rows = meta["windows"]
+        if not rows:
+            raise ProtocolError(f"{what}: field 'windows' is empty")
+        for j, row in enumerate(rows):
+            _check_fields(row, _REPORT_ROW, f"{what}: windows[{j}]")
+            if j and row["window"] != rows[j - 1]["window"] + 1:
+                raise ProtocolError(f"{what}: windows[{j}] is window {row['window']}, expected "
+                                    f"{rows[j - 1]['window'] + 1}")
+        for name, a in msg.arrays.items():
+            if a.ndim == 0 or a.shape[0] != len(rows):
+                raise ProtocolError(f"{what}: output {name!r} has {a.shape[0] if a.ndim else 0} "
+                                    f"rows for {len(rows)} windows")
+    if msg.type == MsgType.HEARTBEAT and "phase" in meta and meta["phase"] not in PHASES:
+        raise ProtocolError(f"{what}: phase {meta['phase']!r} is not one of {PHASES}")
+    if msg.type != MsgType.REPORT and msg.arrays:
+        raise ProtocolError(f"{what}: a {msg.type.name} carries no arrays")
     return msg

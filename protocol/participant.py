@@ -31,6 +31,7 @@ import math
 import os
 import queue
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -41,11 +42,23 @@ import zenoh
 from . import __version__
 from .acceleration import make_accelerator
 from .data import LOAD_FIELDS, STATE_FIELDS, BodyState, NodalLoads
-from .messages import (FLAG_CONVERGED, FLAG_ITERATE, FLAG_NOT_CONVERGED, PROTOCOL_VERSION,
-                       Message, MsgType, ProtocolError, decode, encode, expect)
-from .session import Keys, check_name, open_session, session_config
+from .messages import (FLAG_CONVERGED, FLAG_ITERATE, FLAG_NOT_CONVERGED, MAX_CONTROL_BYTES,
+                       MAX_DATA_BYTES, PROTOCOL_VERSION, Message, MsgType, ProtocolError,
+                       check_control, decode, encode, expect)
+from .session import Credentials, Keys, check_name, open_session, session_config
 
 _POLL = 0.05  # s between checks of the abort flag while blocked
+HEARTBEAT_S = 1.0      # s between this participant's heartbeats to the broker
+# The broker beats every 0.5 s. A participant that has heard nothing from it for this long
+# waits before its next window instead of computing windows nobody records (a frozen or
+# overloaded broker), and gives up after the watchdog's stall timeout.
+BROKER_SILENCE_S = 3.0
+STARTUP_STALL_S = 300.0  # the watchdog's limit until the broker sends the run's own
+MAX_WARNINGS = 20        # dropped-message warnings printed before they are only counted
+
+
+def warn(text: str) -> None:
+    print(f"cosim: warning: {text}", file=sys.stderr, flush=True)
 
 
 class _Meanwhile(threading.Thread):
@@ -68,6 +81,24 @@ class _Meanwhile(threading.Thread):
         super().join(timeout)
         if self.error is not None:
             raise self.error
+
+
+class _Heartbeat(threading.Thread):
+    """Calls participant._beat() every HEARTBEAT_S while the participant lives. A Python
+    thread: a solver that holds the GIL for long delays it, which the watchdog's limit (many
+    window times) allows for."""
+
+    def __init__(self, participant):
+        super().__init__(name="cosim-heartbeat", daemon=True)
+        self._p, self._halt = participant, threading.Event()
+        self.start()
+
+    def run(self):
+        while not self._halt.wait(HEARTBEAT_S):
+            self._p._beat()
+
+    def stop(self):
+        self._halt.set()
 
 
 class CouplingError(RuntimeError):
@@ -111,7 +142,8 @@ class CouplingSettings:
 
 class Participant:
     def __init__(self, name: str, node: str, *, run_id: str, connect: list[str],
-                 listen: list[str] | None = None, join_timeout: float = 60.0):
+                 listen: list[str] | None = None, join_timeout: float = 60.0,
+                 credentials: Credentials | None = None):
         self.name = check_name(name)
         self.node = node
         self.keys = Keys(run_id)
@@ -122,9 +154,18 @@ class Participant:
         self._members: set[str] = set()
         self._finished = False
         self._started = False
+        self._warnings = 0
+        self._phase, self._phase_since = "setup", time.monotonic()
+        self._broker_beat = time.monotonic()
+        self._stall_timeout = STARTUP_STALL_S
+        self._broker_acked = threading.Event()
+        # Retrying the connection for the whole join timeout: on a loaded machine the
+        # broker's router may come up late.
         self._session = open_session(session_config(
             "peer", connect=connect,
-            listen=listen if listen is not None else ["tcp/127.0.0.1:0"]))
+            listen=listen if listen is not None else ["tcp/127.0.0.1:0"],
+            connect_timeout=join_timeout, credentials=credentials),
+            who=f"{name}: ")
         s = self._session
         self._subs = [
             s.declare_subscriber(self.keys.control(name), self._on_control),
@@ -150,19 +191,45 @@ class Participant:
         self._pending_windows: list[dict] = []
         self._pending_records: dict[str, list] = {}
         self._last_report = 0.0
+        self._report_lock = threading.Lock()   # the heartbeat sends reports left waiting
+        self._heartbeat = _Heartbeat(self)
 
     # ---------------------------------------------------------------- callbacks (Zenoh threads)
+    def _drop(self, why: str) -> None:
+        """A control message that is not the protocol's is dropped, never obeyed: only the
+        broker's well-formed ABORT stops a run."""
+        self._warnings += 1
+        if self._warnings <= MAX_WARNINGS:
+            warn(f"{self.name} dropped a control message: {why}"
+                 + (" (further ones are dropped silently)" if self._warnings == MAX_WARNINGS
+                    else ""))
+
     def _on_control(self, sample: zenoh.Sample) -> None:
+        size = len(sample.payload)
+        if size > MAX_CONTROL_BYTES:
+            self._drop(f"{size} bytes is over the bound of {MAX_CONTROL_BYTES}")
+            return
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = check_control(decode(sample.payload.to_bytes()))
         except ProtocolError as e:
-            self._set_abort(f"malformed control message: {e}")
+            self._drop(str(e))
             return
         if msg.run_id != self.run_id:
             return
-        if msg.type == MsgType.ABORT and msg.sender == "broker":
-            reason = (msg.meta or {}).get("reason", "no reason given")
-            self._set_abort(reason)
+        if msg.sender != "broker":
+            self._drop(f"{msg.describe()}: control messages to a participant come from the "
+                       f"broker")
+            return
+        if msg.type == MsgType.HEARTBEAT:
+            self._broker_beat = time.monotonic()
+            limit = (msg.meta or {}).get("stall_timeout")
+            if limit and limit > 0:
+                self._stall_timeout = float(limit)
+            return
+        if msg.type in (MsgType.ABORT, MsgType.STOP):
+            self._broker_acked.set()
+        if msg.type == MsgType.ABORT:
+            self._set_abort(msg.meta["reason"])
         self._ctl.put(msg)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -196,14 +263,55 @@ class Participant:
             raise CouplingAborted(self._abort_reason)
 
     def _wait_data(self) -> bytes:
-        """The next data message; no time limit (the peer may compute for long), but the
-        wait ends at once if the run is aborted or the peer or the broker disappears
-        (`_set_abort` wakes it)."""
+        """The next data message; no time limit of its own (the peer may compute for long:
+        the broker's watchdog judges stalls), but the wait ends at once if the run is
+        aborted or the peer or the broker disappears (`_set_abort` wakes it)."""
+        self._set_phase("waiting")
         while True:
             self._check_abort()
-            payload = self._data_sub.recv().payload.to_bytes()
-            if payload:
-                return payload
+            payload = self._data_sub.recv().payload
+            size = len(payload)
+            if size > MAX_DATA_BYTES:
+                # Not copied out of Zenoh, not decoded: the receiver then sees the defect as
+                # a message that never came or, from the real peer, as a rejection below.
+                raise self._reject(f"a data message of {size} bytes is over the bound of "
+                                   f"{MAX_DATA_BYTES}")
+            if size:
+                self._set_phase("computing")
+                return payload.to_bytes()
+
+    def _set_phase(self, phase: str) -> None:
+        if phase != self._phase:
+            self._phase, self._phase_since = phase, time.monotonic()
+
+    def _beat(self) -> None:
+        """Heartbeat thread: say where this participant is (the broker's watchdog names the
+        process that holds a run up), and stop if the broker itself has gone silent."""
+        if self._session is None or self._finished:
+            return
+        now = time.monotonic()
+        meta = {"window": getattr(self, "window", 0), "iteration": getattr(self, "iteration", 0),
+                "phase": self._phase, "phase_s": round(now - self._phase_since, 3)}
+        try:
+            self._send(self._to_broker, self._control(MsgType.HEARTBEAT, meta))
+        except Exception:  # noqa: BLE001 - the session may be closing
+            return
+        if self._pending_windows and time.monotonic() - self._last_report > HEARTBEAT_S:
+            # windows completed just before a long wait (a stalled peer) still get recorded
+            self._send_reports()
+        silent = now - self._broker_beat
+        if self._started and silent > self._stall_timeout:
+            self._set_abort(f"the broker made no progress for {silent:.0f} s (no heartbeat; "
+                            f"frozen or overloaded) while {self.name} was in window "
+                            f"{getattr(self, 'window', 0)}; the watchdog's limit is "
+                            f"{self._stall_timeout:g} s (coupling.stall_timeout)")
+
+    def _wait_for_broker(self) -> None:
+        """Before a window: do not run ahead of a broker that has stopped listening (what is
+        computed then would never be recorded); go on as soon as it beats again."""
+        while time.monotonic() - self._broker_beat > BROKER_SILENCE_S:
+            self._check_abort()
+            time.sleep(_POLL)
 
     def _wait_control(self, types: tuple[MsgType, ...], timeout: float, what: str,
                       resend=None) -> Message:
@@ -250,6 +358,8 @@ class Participant:
         meta = msg.meta
         self.config = meta   # run, coupling and section as the broker sent them
         self.settings = CouplingSettings.from_meta(meta["coupling"], meta["run"])
+        if meta["coupling"].get("stall_timeout", 0) > 0:
+            self._stall_timeout = float(meta["coupling"]["stall_timeout"])
         names = self.settings.participants
         self.role = "first" if self.name == names[0] else "second"
         # A participant alone (a scene without bodies) has no peer: windows only move time.
@@ -326,6 +436,7 @@ class Participant:
             self.bodies = {b: int(agreed[b]) if n is None else n for b, n in self.bodies.items()}
             self._set_shapes()
         self._started = True
+        self._broker_beat = time.monotonic()
         s = self.settings
         self.t = 0.0
         self.window = 0
@@ -343,6 +454,7 @@ class Participant:
             if self.bodies:
                 raise CouplingError(f"{self.name}: couples bodies {sorted(self.bodies)} but the "
                                     f"case has no second participant")
+            self._set_phase("computing")
             return
         self._wait_for_peer_subscriber()
         # Initial data both ways: state S_0 for the first, loads F_0 for the second. The
@@ -360,6 +472,7 @@ class Participant:
             if s.scheme != "parallel-explicit":
                 self._in = self._receive_bodies(0, 0)
                 self._window_dt = self._last_dt
+        self._set_phase("computing")
         self._clock = time.perf_counter()
 
     def _set_shapes(self) -> None:
@@ -388,7 +501,8 @@ class Participant:
         self._send_bodies(-1, 0, 0.0, 0.0, self._initial_out)
         self._initial_sent = True
 
-    def _wait_for_peer_subscriber(self, timeout: float = 10.0) -> None:
+    def _wait_for_peer_subscriber(self) -> None:
+        timeout = self.join_timeout   # the peers' direct link may take long on a loaded machine
         deadline = time.monotonic() + timeout
         while not self._to_peer.matching_status.matching:
             self._check_abort()
@@ -433,6 +547,11 @@ class Participant:
         fields = STATE_FIELDS if self.role == "first" else LOAD_FIELDS
         return self._wrap(self.initial_data[body], fields)
 
+    def _reject(self, why: str) -> CouplingError:
+        reason = f"{self.name} rejected a message: {why}"
+        self.abort(reason)
+        return CouplingError(reason)
+
     def advance(self, dt: float, meanwhile=None) -> None:
         """Send this window's data, receive the peer's, move on (or repeat the window).
 
@@ -442,6 +561,7 @@ class Participant:
         time is reported as overlap_s (compute hidden behind the exchange); its exception,
         if any, is raised here."""
         self._check_abort()
+        self._wait_for_broker()
         start = time.perf_counter()
         compute = start - self._clock
         dt = float(dt)
@@ -533,6 +653,7 @@ class Participant:
             self.abort(reason)
             raise CouplingError(reason)
         self._finished = True
+        self._set_phase("finalizing")
         try:
             self._send_reports()
             self._send(self._to_broker, self._control(MsgType.DONE, {
@@ -550,19 +671,26 @@ class Participant:
         finally:
             self.close()
 
-    def abort(self, reason: str) -> None:
-        """Tell everyone to stop because of a failure in this participant."""
+    def abort(self, reason: str, ack_timeout: float = 2.0) -> None:
+        """Tell everyone to stop because of a failure in this participant. Waits (briefly)
+        for the broker to pass the ABORT on before leaving: a session closed at once drops
+        this participant's liveliness token, which could reach the broker first and be
+        recorded as "disappeared" instead of the reason."""
         self._finished = True
-        msg = self._control(MsgType.ABORT, {"reason": reason})
+        msg = self._control(MsgType.ABORT, {"reason": reason[:4000]})
         try:
             self._send_reports()
             self._send(self._to_broker, msg)   # the broker tells everyone else
-            time.sleep(0.05)  # let Zenoh flush before the session closes
+            if "broker" in self._members:
+                self._broker_acked.wait(ack_timeout)
+            else:
+                time.sleep(0.05)  # let Zenoh flush before the session closes
         except Exception:  # noqa: BLE001 - the session may already be gone
             pass
         self.close()
 
     def close(self) -> None:
+        self._heartbeat.stop()
         if self._session is None:
             return
         try:
@@ -617,9 +745,7 @@ class Participant:
             if mtype == MsgType.STATE and not msg.flags & (FLAG_CONVERGED | FLAG_ITERATE):
                 raise ProtocolError(f"{msg.describe()}: carries no iterate/converged verdict")
         except ProtocolError as e:
-            reason = f"{self.name} rejected a message: {e}"
-            self.abort(reason)
-            raise CouplingError(reason) from None
+            raise self._reject(str(e)) from None
         self._last_dt = msg.dt
         self._verdict = (bool(msg.flags & FLAG_CONVERGED), bool(msg.flags & FLAG_NOT_CONVERGED),
                          float((msg.meta or {}).get("residual", 0.0)))
@@ -695,24 +821,27 @@ class Participant:
 
     def _report(self, k, iterations, dt, residual, converged, compute, wait,
                 overlap=0.0) -> None:
-        self._pending_windows.append({
-            "window": k, "time": self.t, "dt": dt, "iterations": iterations,
-            "residual": residual, "converged": converged, "compute_s": compute, "wait_s": wait,
-            "overlap_s": overlap})
-        for path, a in self._records.items():
-            self._pending_records.setdefault(path, []).append(a)
+        with self._report_lock:
+            self._pending_windows.append({
+                "window": k, "time": self.t, "dt": dt, "iterations": iterations,
+                "residual": residual, "converged": converged, "compute_s": compute,
+                "wait_s": wait, "overlap_s": overlap})
+            for path, a in self._records.items():
+                self._pending_records.setdefault(path, []).append(a)
         if time.monotonic() - self._last_report >= self.report_interval:
             self._send_reports()
 
     def _send_reports(self) -> None:
         """One REPORT for every window completed since the last: rows stacked per output."""
-        if not self._pending_windows:
-            return
-        arrays = {path: np.stack(rows) for path, rows in self._pending_records.items()}
-        last = self._pending_windows[-1]
-        msg = Message(MsgType.REPORT, self.run_id, self.name, "", last["window"],
-                      last["iterations"] - 1, last["time"], last["dt"], 0,
-                      {"windows": self._pending_windows, "pid": os.getpid()}, arrays)
-        self._send(self._to_broker, msg)
-        self._pending_windows, self._pending_records = [], {}
-        self._last_report = time.monotonic()
+        with self._report_lock:
+            if not self._pending_windows:
+                return
+            windows, records = self._pending_windows, self._pending_records
+            self._pending_windows, self._pending_records = [], {}
+            self._last_report = time.monotonic()
+            arrays = {path: np.stack(rows) for path, rows in records.items()}
+            last = windows[-1]
+            msg = Message(MsgType.REPORT, self.run_id, self.name, "", last["window"],
+                          last["iterations"] - 1, last["time"], last["dt"], 0,
+                          {"windows": windows, "pid": os.getpid()}, arrays)
+            self._send(self._to_broker, msg)

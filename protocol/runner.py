@@ -8,19 +8,49 @@ non-zero status; the other processes are told through an ABORT message.
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import signal
 import sys
 import traceback
 
 from .participant import CouplingError, JoinRefused, Participant
 from .schema import CaseError
+from .session import Credentials
 
 EXIT_FAILURE = 1
 EXIT_INTERRUPTED = 130
 
 
+# Set by the launcher (`cosim run`) in its children's environment.
+LAUNCHER_PID_ENV = "COSIM_LAUNCHER_PID"
+STOP_REQUEST_ENV = "COSIM_STOP_REQUEST"   # a file where the launcher says why it stops a run
+
+
 class Interrupted(Exception):
     pass
+
+
+def signal_cause(signum: int, who: str) -> tuple[str, str]:
+    """Why a stop signal came: (state, cause), state "interrupted" (the user stopped the
+    run) or "failed" (something else did). The launcher says why it stops a run in the
+    stop-request file before it signals; a launcher that died (kill -9) is recognised by its
+    pid no longer being this process's parent (the kernel's death signal arrives then)."""
+    name = signal.Signals(signum).name
+    request = os.environ.get(STOP_REQUEST_ENV)
+    if request:
+        try:
+            said = json.loads(open(request).read())
+            return said["state"], said["cause"]
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    launcher = os.environ.get(LAUNCHER_PID_ENV)
+    if launcher and launcher.isdigit() and os.getppid() != int(launcher):
+        return "failed", (f"the launcher (cosim run, pid {launcher}) died, and {who} "
+                          f"stopped with it")
+    if signum == signal.SIGINT:
+        return "interrupted", "interrupted by the user (Ctrl-C)"
+    return "interrupted", f"{who} was stopped by {name}"
 
 
 def node_arguments(parser: argparse.ArgumentParser, default_name: str) -> None:
@@ -38,23 +68,30 @@ def node_arguments(parser: argparse.ArgumentParser, default_name: str) -> None:
 
 
 def _on_sigterm(signum, frame):
-    raise Interrupted(f"signal {signum}")
+    raise Interrupted(signal_cause(signum, _ME[0])[1])
+
+
+_ME = ["this participant"]
 
 
 def node_main(kind: str, solve, args: argparse.Namespace) -> int:
+    _ME[0] = args.name
     signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGHUP, _on_sigterm)
     p = None
     try:
         p = Participant(args.name, kind, run_id=args.run_id, connect=[args.connect],
-                        listen=[args.listen], join_timeout=args.join_timeout)
+                        listen=[args.listen], join_timeout=args.join_timeout,
+                        credentials=Credentials.from_env())
         section = p.join()
         solve(p, section)
         p.finalize()
         return 0
-    except (KeyboardInterrupt, Interrupted):
+    except (KeyboardInterrupt, Interrupted) as e:
+        cause = str(e) if isinstance(e, Interrupted) else f"{args.name} was interrupted (Ctrl-C)"
         if p is not None:
-            p.abort(f"{args.name} was interrupted")
-        print(f"cosim: {args.name}: interrupted", file=sys.stderr, flush=True)
+            p.abort(cause, ack_timeout=0.5)
+        print(f"cosim: {args.name}: stopped: {cause}", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except JoinRefused as e:   # nothing to stop: this process never took part
         print(f"cosim: error: {e}", file=sys.stderr, flush=True)

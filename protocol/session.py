@@ -12,12 +12,14 @@ All keys of a run live under `cosim/<run_id>/`, so runs cannot cross-talk.
 from __future__ import annotations
 
 import json
+import os
 import re
 import socket
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import zenoh
 
+from .messages import MAX_DATA_BYTES
 from .schema import CaseError
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -72,6 +74,88 @@ class Keys:
         return f"{self.root}/alive/*"
 
 
+CREDENTIALS_ENV = "COSIM_CREDENTIALS"
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """A run's Zenoh user and password (Zenoh's usrpwd authentication).
+
+    Every session of a run presents them when it opens a link and checks them on the links
+    it accepts (its dictionary file holds the one user), so a process without them can open
+    no link to the run's router or to a participant's listening port. `cosim run` makes a
+    fresh pair per run and hands it to its children in their environment (never on a command
+    line); processes started by hand read it from COSIM_CREDENTIALS ("user:password") too.
+    """
+
+    user: str
+    password: str = field(repr=False)
+
+    @classmethod
+    def generate(cls, run_id: str) -> "Credentials":
+        import secrets
+        return cls(f"cosim-{check_run_id(run_id)}"[:64], secrets.token_urlsafe(24))
+
+    @classmethod
+    def parse(cls, text: str, where: str = CREDENTIALS_ENV) -> "Credentials":
+        user, sep, password = text.strip().partition(":")
+        if not sep or not re.match(r"^[A-Za-z0-9_.-]{1,64}$", user) or \
+                not re.match(r"^[A-Za-z0-9_.~+/=-]{8,256}$", password):
+            raise CaseError(f"{where} must be USER:PASSWORD (user: 1-64 letters, digits, "
+                            f"'_', '.' or '-'; password: 8-256 URL-safe characters)")
+        return cls(user, password)
+
+    @classmethod
+    def from_env(cls) -> "Credentials | None":
+        text = os.environ.get(CREDENTIALS_ENV)
+        return cls.parse(text) if text else None
+
+    def to_env(self) -> str:
+        return f"{self.user}:{self.password}"
+
+    def dictionary_file(self) -> str:
+        """A file holding this user for Zenoh to check accepted links against: created once
+        per process, mode 0600 in a private 0700 folder, removed when the process exits."""
+        path = _DICTIONARIES.get(self)
+        if path is None:
+            import atexit
+            import shutil
+            import tempfile
+            folder = tempfile.mkdtemp(prefix="cosim-auth-")   # mode 0700
+            path = os.path.join(folder, "users")
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{self.user}:{self.password}\n")
+            atexit.register(shutil.rmtree, folder, True)
+            _DICTIONARIES[self] = path
+        return path
+
+    def apply(self, conf: zenoh.Config, key_space: str | None = None) -> None:
+        """Present the credentials on the links this session opens and require them on the
+        links it accepts. key_space (the router only): Zenoh's access control then lets
+        this user, and nobody else, put, subscribe, query or declare liveliness under it.
+        Peers carry no access-control rules: a peer never learns the user name of a link
+        it opened, so user-keyed rules there would deny its own traffic (tried on 1.10.2)."""
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({
+            "user": self.user, "password": self.password,
+            "dictionary_file": self.dictionary_file()}))
+        if key_space is not None:
+            conf.insert_json5("access_control", json.dumps({
+                "enabled": True, "default_permission": "deny",
+                "rules": [{"id": "run-keys", "permission": "allow",
+                           "flows": ["ingress", "egress"], "messages": ACL_MESSAGES,
+                           "key_exprs": [key_space]}],
+                "subjects": [{"id": "run-user", "usernames": [self.user]}],
+                "policies": [{"id": "run-policy", "rules": ["run-keys"],
+                              "subjects": ["run-user"]}]}))
+
+
+_DICTIONARIES: dict[Credentials, str] = {}
+# Every message kind Zenoh 1.10's access control knows.
+ACL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+
+
 def is_endpoint(ep: str) -> bool:
     return bool(re.match(r"^(tcp|udp|tls|quic)/[^:/\s]+:\d{1,5}$", ep)) or \
         bool(re.match(r"^unixsock-stream/\S+$", ep))
@@ -85,8 +169,16 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 def session_config(mode: str, *, listen: list[str] | None = None,
-                   connect: list[str] | None = None) -> zenoh.Config:
-    """Config for a router, peer or client session with explicit endpoints and no multicast."""
+                   connect: list[str] | None = None, connect_timeout: float = 60.0,
+                   credentials: "Credentials | None" = None,
+                   run_id: str | None = None) -> zenoh.Config:
+    """Config for a router, peer or client session with explicit endpoints and no multicast.
+
+    connect_timeout: how long a peer keeps retrying its connect endpoints before it gives up
+    (on a loaded machine the broker's router may come up late). credentials: the run's
+    user/password (see `Credentials`); every session of the run presents them and refuses
+    links from anyone who does not; a router given run_id also admits that user to the
+    run's keys only (Zenoh access control)."""
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"Zenoh mode must be router, peer or client, got {mode!r}")
     for ep in (listen or []) + (connect or []):
@@ -97,15 +189,39 @@ def session_config(mode: str, *, listen: list[str] | None = None,
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen or []))
     conf.insert_json5("connect/endpoints", json.dumps(connect or []))
+    # Refuse oversized messages in the transport, before Zenoh buffers them (its default
+    # is 1 GiB); the receivers bound each message kind more tightly.
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_DATA_BYTES + 2 ** 20))
+    # Shared memory would bypass that bound (measured on 1.10.2), and buys nothing for
+    # messages of a few kilobytes.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if mode != "router" and connect:
-        # Keep trying while the broker's router comes up instead of failing at once.
-        conf.insert_json5("connect/timeout_ms", "10000")
+        conf.insert_json5("connect/timeout_ms", str(int(max(connect_timeout, 1.0) * 1000)))
         conf.insert_json5("connect/exit_on_failure", "true")
+    if credentials is not None:
+        credentials.apply(conf, f"{Keys(run_id).root}/**" if run_id and mode == "router"
+                          else None)
     return conf
 
 
-def open_session(conf: zenoh.Config) -> zenoh.Session:
+def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:
+    """Open a session; a failure is one line without Zenoh's internals."""
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
-        raise ConnectionError(f"cannot open the Zenoh session: {e}") from None
+        text = str(e)
+        endpoints = json.loads(conf.get_json("connect/endpoints") or "[]")
+        if "Unable to connect" in text or "Timeout" in text:
+            timeout = (json.loads(conf.get_json("connect/timeout_ms")) or 0) / 1000
+            raise ConnectionError(
+                f"{who}cannot reach the broker's router at {', '.join(endpoints)} within "
+                f"{timeout:g} s: is the broker running, listening there, and is this "
+                f"process given the run's credentials?") from None
+        if "Can not create a new" in text or "Address already in use" in text or \
+                "bind" in text.lower():
+            listen = json.loads(conf.get_json("listen/endpoints") or "[]")
+            raise ConnectionError(f"{who}cannot listen on {', '.join(listen)}: the address is "
+                                  f"in use or not available on this host") from None
+        first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
+        raise ConnectionError(f"{who}cannot open the Zenoh session: {first.split(' at ')[0]}") \
+            from None

@@ -15,12 +15,12 @@ K = 4 * np.pi ** 2          # wall springs, N/m
 K12 = 16 * np.pi ** 2       # coupling spring, N/m
 
 
-def cosim(*args, timeout=120, **kw) -> subprocess.CompletedProcess:
+def cosim(*args, timeout=600, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "broker.cli", *map(str, args)], cwd=ROOT,
                           capture_output=True, text=True, timeout=timeout, **kw)
 
 
-def run_oscillator(out: Path, *sets: str, timeout=120) -> dict:
+def run_oscillator(out: Path, *sets: str, timeout=600) -> dict:
     """Run the oscillator case; return u1, u2, v1, v2, time and the coupling log."""
     args = ["run", OSCILLATOR, "--out", out]
     for s in sets:

@@ -1,0 +1,1 @@
+"""Structure backends that misbehave on purpose, for the fault tests (`python:` backends)."""

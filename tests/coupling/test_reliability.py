@@ -1,0 +1,319 @@
+"""Reliability with real processes, real files and real OS limits (docs/reliability.md).
+
+Output folders are never overwritten by accident, a run that ends at any moment leaves a
+results file that opens and says how it ended, a write failure stops the run with the
+rows written so far intact, the watchdog names the process that holds a run up, and the
+causes recorded are the real ones.
+"""
+from __future__ import annotations
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from broker.results import open_results, read_status
+
+from .conftest import OSCILLATOR, ROOT, cosim
+
+# Generous limits for waits that end on events: a loaded 2-core machine can be 10x slower.
+WAIT_S = 120.0
+EXPLICIT = ["--set", "coupling.scheme=serial-explicit"]
+SLEEPY = ["--set", "mass2.backend=python:tests.coupling.backends.sleepy:Sleepy",
+          "--set", "mass2.bodies.mass2={hang_at = 0.3}"]
+
+
+def _launch(out: Path, *args: str, preexec_fn=None) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out", str(out), *args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=preexec_fn)
+
+
+def _children(ppid: int) -> dict[int, str]:
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == ppid:
+            out[int(d.name)] = cmd
+    return out
+
+
+def _windows(out: Path) -> int:
+    try:
+        with h5py.File(out / "results.h5", "r", swmr=True) as f:
+            return f["coupling/mass1/window"].shape[0]
+    except (OSError, KeyError):
+        return 0
+
+
+def _wait_for(what, predicate, proc: subprocess.Popen | None = None, timeout=WAIT_S):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"exited before {what}: {proc.communicate()}")
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _finish(proc: subprocess.Popen, timeout=WAIT_S) -> str:
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return err
+
+
+def _assert_consistent(path: Path) -> dict:
+    """The file opens; every dataset of each participant has as many rows as its windows;
+    windows are 0..n-1 and times increase (no zero or partial rows)."""
+    with open_results(path) as f:
+        status = read_status(f)
+        counts = {}
+        for name in f["coupling"]:
+            g = f[f"coupling/{name}"]
+            n = g["window"].shape[0]
+            assert all(g[c].shape[0] == n for c in g), {c: g[c].shape for c in g}
+            assert np.array_equal(g["window"][:], np.arange(n))
+            t = g["time"][:]
+            assert np.all(np.diff(t) > 0) and (n == 0 or t[0] > 0), t[:5]
+            counts[name] = n
+        t1 = f["participants/mass1/time"][:]
+        assert t1.shape[0] == counts["mass1"]
+        assert np.all(np.diff(t1) > 0) and (t1.size == 0 or t1[0] > 0)
+        return {"status": status, **counts}
+
+
+# ------------------------------------------------------------------ output folders
+def test_a_finished_runs_folder_is_refused_unless_overwrite(tmp_path):
+    out = tmp_path / "run"
+    first = cosim("run", OSCILLATOR, "--out", out, "--set", "run.end_time=0.1")
+    assert first.returncode == 0, first.stderr
+    with h5py.File(out / "results.h5", "r") as f:
+        first_id = f.attrs["run_id"]
+    before = (out / "results.h5").read_bytes()
+
+    again = cosim("run", OSCILLATOR, "--out", out, "--set", "run.end_time=0.1")
+    assert again.returncode == 2
+    line = again.stderr.strip().splitlines()[-1]
+    assert f"the output folder {str(out)!r} already holds results.h5" in line, line
+    assert "--overwrite" in line and "Traceback" not in again.stderr
+    assert (out / "results.h5").read_bytes() == before          # untouched
+    assert json.loads((out / "status.json").read_text())["state"] == "completed"
+
+    replaced = cosim("run", OSCILLATOR, "--out", out, "--set", "run.end_time=0.1",
+                     "--overwrite")
+    assert replaced.returncode == 0, replaced.stderr
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f.attrs["run_id"] != first_id and read_status(f) == "completed"
+
+
+def test_a_running_runs_folder_is_never_taken_even_with_overwrite(tmp_path):
+    out = tmp_path / "run"
+    running = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
+    try:
+        _wait_for("the first windows", lambda: _windows(out) > 20, running)
+        with h5py.File(out / "results.h5", "r", swmr=True) as f:
+            first_id = f.attrs["run_id"]
+        intruder = cosim("run", OSCILLATOR, "--out", out, "--overwrite")
+        assert intruder.returncode == 2
+        line = intruder.stderr.strip().splitlines()[-1]
+        assert f"the output folder {str(out)!r} is in use by run {first_id!r}" in line, line
+        assert f"pid {running.pid}" in line, line
+        # the first run goes on writing its own file
+        n = _windows(out)
+        _wait_for("more windows", lambda: _windows(out) > n + 20, running)
+        running.send_signal(signal.SIGINT)
+        _finish(running)
+    finally:
+        if running.poll() is None:
+            running.kill()
+    assert running.returncode == 130
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f.attrs["run_id"] == first_id
+        assert read_status(f).startswith("interrupted")
+
+
+def test_a_lock_left_by_a_killed_run_is_recognised_as_stale(tmp_path):
+    out = tmp_path / "run"
+    running = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
+    _wait_for("the first windows", lambda: _windows(out) > 20, running)
+    kids = _children(running.pid)
+    for pid in [running.pid, *kids]:          # every process of the run dies at once
+        os.kill(pid, signal.SIGKILL)
+    running.wait()
+    _wait_for("the children to go", lambda: not any(Path(f"/proc/{p}").exists() for p in kids))
+    assert (out / ".cosim.lock").exists()
+    again = cosim("run", OSCILLATOR, "--out", out, "--set", "run.end_time=0.1", "--overwrite")
+    assert again.returncode == 0, again.stderr
+
+
+# ------------------------------------------------------------------ ends at any moment
+def test_a_participant_killed_during_start_up_leaves_a_readable_file(tmp_path):
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=300")
+    try:
+        victim = {}
+
+        def mass2_started():
+            victim.update({p: c for p, c in _children(launcher.pid).items()
+                           if "--name mass2 " in c})
+            return bool(victim)
+        _wait_for("mass2 to start", mass2_started, launcher)
+        os.kill(next(iter(victim)), signal.SIGKILL)    # long before its first window
+        err = _finish(launcher)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 1
+    last = err.strip().splitlines()[-1]
+    assert "'mass2'" in last and "SIGKILL" in last, last
+    with open_results(out / "results.h5") as f:
+        status = read_status(f)
+    assert status.startswith("failed:") and "'mass2'" in status and "SIGKILL" in status, status
+    st = json.loads((out / "status.json").read_text())
+    assert st["state"] == "failed" and "'mass2'" in st["cause"], st
+    assert "mass2" in (out / "logs" / "broker.log").read_text()
+
+
+def test_the_broker_killed_mid_run_has_its_file_marked_by_the_launcher(tmp_path):
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=10000", "--set", "output.flush_interval=0.1",
+                       *EXPLICIT)
+    try:
+        _wait_for("the first windows", lambda: _windows(out) > 50, launcher)
+        broker = [p for p, c in _children(launcher.pid).items() if "broker.cli broker" in c]
+        os.kill(broker[0], signal.SIGKILL)
+        _finish(launcher)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 1
+    got = _assert_consistent(out / "results.h5")
+    assert got["status"].startswith("failed: the broker") and "SIGKILL" in got["status"], got
+    assert got["mass1"] > 50
+    with h5py.File(out / "results.h5", "r") as f:    # plainly: the file was closed again
+        assert f.attrs["run_id"]
+    assert json.loads((out / "status.json").read_text())["state"] == "failed"
+
+
+# ------------------------------------------------------------------ write failures
+def _limit_file_size(limit):
+    def apply():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return apply
+
+
+@pytest.mark.parametrize("limit_kib", [256, 1024])
+def test_a_file_size_limit_stops_the_run_and_keeps_every_complete_row(tmp_path, limit_kib):
+    """RLIMIT_FSIZE on the whole run (logs stay far below it; results.h5 reaches it)."""
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=10000", "--set", "output.flush_interval=0.1",
+                       *EXPLICIT, preexec_fn=_limit_file_size(limit_kib * 1024))
+    err = _finish(launcher)
+    assert launcher.returncode == 1, err
+    last = err.strip().splitlines()[-1]
+    assert "results.h5" in last and "File too large" in last, last
+    got = _assert_consistent(out / "results.h5")
+    assert got["status"].startswith("failed:") and "File too large" in got["status"], got
+    assert got["mass1"] > 0
+    assert (out / "results.h5").stat().st_size <= limit_kib * 1024
+
+
+# ------------------------------------------------------------------ watchdog
+def test_a_backend_that_blocks_is_named_by_the_watchdog(tmp_path):
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=100", "--set", "coupling.stall_timeout=3",
+                       *EXPLICIT, *SLEEPY)
+    err = _finish(launcher)
+    assert launcher.returncode == 1
+    last = err.strip().splitlines()[-1]
+    assert "the structure process 'mass2'" in last and "holds the run up" in last, last
+    assert "computing in window 30" in last and "coupling.stall_timeout = 3 s" in last, last
+    got = _assert_consistent(out / "results.h5")
+    assert got["mass1"] == 30 and got["status"].startswith("failed:"), got
+
+
+def test_a_frozen_broker_stops_the_participants(tmp_path):
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=10000", "--set", "coupling.stall_timeout=4",
+                       "--set", "output.flush_interval=0.1", *EXPLICIT)
+    try:
+        _wait_for("the first windows", lambda: _windows(out) > 50, launcher)
+        broker = [p for p, c in _children(launcher.pid).items() if "broker.cli broker" in c]
+        os.kill(broker[0], signal.SIGSTOP)
+        frozen_at = _windows(out)
+        err = _finish(launcher)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 1
+    last = err.strip().splitlines()[-1]
+    assert "the broker made no progress" in last, last
+    got = _assert_consistent(out / "results.h5")
+    assert got["mass1"] >= frozen_at and got["status"].startswith("failed:"), got
+
+
+# ------------------------------------------------------------------ causes
+def test_a_killed_launcher_is_recorded_as_such(tmp_path):
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
+    _wait_for("the first windows", lambda: _windows(out) > 20, launcher)
+    kids = _children(launcher.pid)
+    launcher.kill()
+    launcher.wait()
+    _wait_for("the children to go", lambda: not any(Path(f"/proc/{p}").exists() for p in kids))
+    with open_results(out / "results.h5") as f:
+        status = read_status(f)
+    assert f"the launcher (cosim run, pid {launcher.pid}) died" in status, status
+    assert "user" not in status
+
+
+def test_participants_wait_for_a_router_that_comes_up_late(tmp_path):
+    """A broker that starts 12 s after its participants (more than the 10 s Zenoh timeout
+    they used to give up after): they keep retrying for their join timeout."""
+    from protocol.session import free_tcp_port
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    common = ["--run-id", "late", "--connect", ep, "--join-timeout", "120"]
+    nodes = [subprocess.Popen([sys.executable, "-m", "broker.cli", kind, "--name", name, *common],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for kind, name in (("oscillator", "mass1"), ("structure", "mass2"))]
+    time.sleep(12)
+    broker = subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "broker", str(OSCILLATOR), "--out", str(tmp_path),
+         "--run-id", "late", "--listen", ep, "--set", "run.end_time=0.2"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for p in (broker, *nodes):
+        err = _finish(p)
+        assert p.returncode == 0, err
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert read_status(f) == "completed"
+
+
+def test_no_router_is_one_line_without_zenoh_internals(tmp_path):
+    from protocol.session import free_tcp_port
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proc = cosim("oscillator", "--name", "mass1", "--run-id", "alone", "--connect", ep,
+                 "--join-timeout", "2")
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [f"cosim: error: mass1: cannot reach the broker's router at {ep} within 2 s: "
+                     f"is the broker running, listening there, and is this process given the "
+                     f"run's credentials?"], lines
