@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import copy
 import importlib
+import math
+import os
+import sys
 import tomllib
 from pathlib import Path
 
@@ -27,10 +30,32 @@ NODE_MODULES = {
 
 SCHEMES = ("serial-explicit", "parallel-explicit", "serial-implicit")
 
+# Bounds on simulated times (docs/backends.md, "What cosim check checks"). A window far below
+# any solver's step is a typo; the nodes divide by windows and by their squares (the
+# oscillator's 4 m / dt^2 underflowed), so a window of 1e-300 s died in the run with a
+# ZeroDivisionError. 1 ns is far below the steps of the project's solvers (SPH 1e-5 s, beams
+# 1e-4 s); 1e9 windows (or probe / output rows) and 1e9 s of simulated time are more than
+# any run here finishes (a few thousand windows/s at best), and keep t = k x window far
+# above the rounding of t (2e-16 t).
+MIN_TIME = 1e-9        # s: shortest end_time and non-zero window
+MAX_END_TIME = 1e9     # s
+MAX_WINDOWS = 1e9      # windows (and rows of a rate key) over end_time
+
+
+def _g(x: float) -> str:
+    """A number as a person writes it: 1e-9, 1e9, 0.01, 2.5e-5."""
+    text = f"{x:g}"
+    if "e" in text:
+        m, e = text.split("e")
+        text = f"{m}e{int(e)}"
+    return text
+
 RUN = Table({
     "name": optional(str, "", "label stored in the results (default: the case file's stem)"),
-    "end_time": required(float, "simulated time to reach", unit="s", check=positive,
-                         expect="positive"),
+    "end_time": required(float, "simulated time to reach, at least MIN_TIME = 1e-9 s and at "
+                         "most MAX_END_TIME = 1e9 s (32 years)", unit="s",
+                         check=lambda t: MIN_TIME <= t <= MAX_END_TIME,
+                         expect=f"positive, from {_g(MIN_TIME)} to {_g(MAX_END_TIME)}"),
     "join_timeout": optional(float, 60.0, "how long the broker waits for every participant",
                              unit="s", check=positive, expect="positive"),
 })
@@ -43,8 +68,12 @@ COUPLING = Table({
                              check=lambda xs: len(xs) in (1, 2), expect="a list of 1 or 2 names"),
     "scheme": optional(str, "serial-explicit", "coupling scheme", choices=SCHEMES),
     "window": optional(float, 0.0, "fixed window size; 0 lets the first participant propose "
-                       "each window (serial schemes only)", unit="s", check=non_negative,
-                       expect="zero or positive"),
+                       "each window (serial schemes only). Otherwise at least MIN_TIME = 1e-9 s "
+                       "and at least end_time / MAX_WINDOWS (at most 1e9 windows); the same "
+                       "bounds hold for a participant's own `window` key", unit="s",
+                       check=lambda w: w == 0 or w >= MIN_TIME,
+                       expect=f"0 (the first participant proposes each window) or at least "
+                              f"{_g(MIN_TIME)}"),
     "acceleration": optional(str, "iqn-ils", "implicit scheme: fixed-point acceleration",
                              choices=("constant", "aitken", "iqn-ils")),
     "relaxation": optional(float, 0.5, "constant relaxation, and the first iteration of "
@@ -146,6 +175,8 @@ def validate_case(raw: dict, origin: str) -> dict:
     if case["coupling"]["scheme"] == "parallel-explicit" and case["coupling"]["window"] <= 0:
         raise CaseError(f"{origin}: coupling.window must be positive for the parallel-explicit "
                         f"scheme (both participants advance at once, so neither can propose it)")
+    check_times(case, origin)
+    check_resources(case, origin)
     if not case["run"]["name"]:
         case["run"]["name"] = Path(origin).stem
     return case
@@ -160,8 +191,12 @@ def validate_section(section: dict, name: str, origin: str) -> dict:
     return module.validate_section(section, name, origin)
 
 
-def load_case(path: str | Path, overrides: list[str] | None = None) -> dict:
-    """Read, override and validate a case file; errors are CaseError naming file and key."""
+def load_case(path: str | Path, overrides: list[str] | None = None,
+              report=lambda line: print(f"cosim: {line}", file=sys.stderr)) -> dict:
+    """Read, override and validate a case file; errors are CaseError naming file and key.
+    `report(line)` receives the resource estimates of a valid case (check_resources; by
+    default printed on stderr as `cosim: ...`, so `cosim check`'s stdout stays JSON); None
+    prints nothing."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
@@ -170,4 +205,156 @@ def load_case(path: str | Path, overrides: list[str] | None = None) -> dict:
         raise CaseError(f"case file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{path}: not valid TOML: {e}") from None
-    return validate_case(apply_overrides(raw, overrides or []), str(path))
+    case = validate_case(apply_overrides(raw, overrides or []), str(path))
+    if report is not None:
+        for line in check_resources(case, str(path)):
+            report(line)
+    return case
+
+
+# ---------------------------------------------------------------- what a run can know early
+
+def check_times(case: dict, origin: str) -> None:
+    """Windows and rates against run.end_time (MIN_TIME, MAX_END_TIME, MAX_WINDOWS above).
+
+    coupling.window and a participant's own `window` key (the window it proposes: the
+    oscillator's and the load node's; with the oscillator's window_pattern, its smallest
+    factor) are each at least MIN_TIME and make at most MAX_WINDOWS windows over end_time.
+    Rate keys (Hz of simulated time: the fluid's probe_rate, the structure's output_rate)
+    make at most MAX_WINDOWS rows: the fluid's probe schedule steps by 1 / probe_rate, which
+    below the rounding of t never moved on (a probe_rate of 1e300 hung the run)."""
+    end = case["run"]["end_time"]
+    windows = [("coupling.window", case["coupling"]["window"])]
+    rates = []
+    for name in case["coupling"]["participants"]:
+        section = case[name]
+        w = section.get("window")
+        if isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0:
+            pattern = section.get("window_pattern")
+            if isinstance(pattern, list) and pattern and all(
+                    isinstance(x, (int, float)) and x > 0 for x in pattern):
+                if min(pattern) < 1:
+                    windows.append((f"{name}.window x min({name}.window_pattern)",
+                                    w * min(pattern)))
+            windows.append((f"{name}.window", w))
+        for key in ("probe_rate", "output_rate"):
+            r = section.get(key)
+            if isinstance(r, (int, float)) and not isinstance(r, bool) and r > 0:
+                rates.append((f"{name}.{key}", r))
+    for key, w in windows:
+        if w == 0:
+            continue
+        if w < MIN_TIME:
+            raise CaseError(f"{origin}: {key} = {_g(w)} s: a window must be at least "
+                            f"{_g(MIN_TIME)} s")
+        if end / w > MAX_WINDOWS:
+            raise CaseError(f"{origin}: {key} = {_g(w)} s makes {_g(float(f'{end / w:.3g}'))} "
+                            f"windows over run.end_time = {_g(end)} s; at most "
+                            f"{_g(MAX_WINDOWS)}: use a window of at least "
+                            f"{_g(end / MAX_WINDOWS)} s"
+                            + (" (or 0: the first participant proposes each window)"
+                               if key == "coupling.window" else ""))
+    for key, r in rates:
+        if r * end > MAX_WINDOWS:
+            raise CaseError(f"{origin}: {key} = {_g(r)} Hz makes {_g(float(f'{r * end:.3g}'))} "
+                            f"rows over run.end_time = {_g(end)} s; at most {_g(MAX_WINDOWS)}: "
+                            f"use at most {_g(MAX_WINDOWS / end)} Hz")
+
+
+def machine_memory() -> tuple[float, float | None, str]:
+    """(bytes this machine can give a process, bytes available now or None, what the first
+    figure is): physical memory (os.sysconf), or the cgroup's memory limit where smaller
+    (a container), and /proc/meminfo's MemAvailable."""
+    total, what = float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")), "physical memory"
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit() and 0 < int(text) < total:
+            total, what = float(text), "the memory limit of this container (cgroup)"
+        break
+    available = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                available = float(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return total, available, what
+
+
+def _count(x: float) -> str:
+    """A particle or cell count: 6518, 1.2e9, 'more than 1e308' (as large as a float holds)."""
+    if not math.isfinite(x) or x > 1e308:
+        return "more than 1e308"
+    if x < 1e5:
+        return f"{int(x)}"
+    m, e = f"{x:.1e}".split("e")
+    return f"{m.rstrip('0').rstrip('.')}e{int(e)}"
+
+
+def _about(x: float) -> str:
+    text = _count(x)
+    return text if text.startswith("more") else f"about {text}"
+
+
+def _size(b: float) -> str:
+    """310 GiB, 1.07 GiB, 254 MiB, 'more than 1e308 bytes'."""
+    if not math.isfinite(b) or b > 1e308:
+        return "more than 1e308 bytes"
+    gib = b / 2 ** 30
+    if gib >= 1:
+        return f"{gib:.3g} GiB" if gib < 1000 else f"{_count(gib)} GiB"
+    return f"{b / 2 ** 20:.0f} MiB"
+
+
+def check_resources(case: dict, origin: str) -> list[str]:
+    """Particles and memory of each fluid participant (fluid_node.section.estimate_particles
+    and estimate_memory: counted from the section, nothing allocated); a case that needs more
+    memory than this machine has, or more neighbour-search cells than the solver indexes, is
+    refused. Returns the estimate, one line per fluid participant, for `cosim check` and
+    `cosim run` to print. COSIM_MEMORY_CHECK=off skips the refusal (a fluid that runs on
+    another, larger host than the one validating the case)."""
+    lines = []
+    names = case["coupling"]["participants"]
+    for name in names:
+        section = case[name]
+        if section.get("node") != "fluid":
+            continue
+        from fluid_node.section import estimate_memory, estimate_particles
+        lengths = {}
+        for other in names:
+            if case[other].get("node") == "structure":
+                for body, table in (case[other].get("bodies") or {}).items():
+                    length = table.get("length", table.get("L")) if isinstance(table, dict) \
+                        else None
+                    if isinstance(length, (int, float)) and length > 0:
+                        lengths[body] = float(length)
+        counts = estimate_particles(section, lengths)
+        need = estimate_memory(section, counts,
+                               implicit=case["coupling"]["scheme"] == "serial-implicit")
+        total, available, what = machine_memory()
+        have = f"this machine has {_size(total)} ({what}" + \
+            (f"; {_size(available)} available now)" if available is not None else ")")
+        made = (f"{_about(counts['total'])} particles ({_count(counts['fluid'])} fluid, "
+                f"{_count(counts['walls'])} wall, {_count(counts['bodies'])} body)")
+        needing = _size(need)
+        needing = needing if needing.startswith("more") else f"about {needing}"
+        if need > total and os.environ.get("COSIM_MEMORY_CHECK", "").lower() != "off":
+            raise CaseError(f"{origin}: {name}.dp = {_g(section['dp'])} m: the case makes "
+                            f"{made}, needing {needing}; {have}. Use a larger dp (the count "
+                            f"grows as 1/dp^{section['dimensions']}), or set "
+                            f"COSIM_MEMORY_CHECK=off if {name} runs on a larger host")
+        from fluid_node.sph.scheme import REACH
+        if counts["cells"] > 2 ** 31:
+            h = section["coefh"] * math.sqrt(section["dimensions"]) * section["dp"]
+            raise CaseError(f"{origin}: {name}.domain: {_count(counts['cells'])} "
+                            f"neighbour-search cells of {_g(float(f'{2 * h / REACH:.3g}'))} m, "
+                            f"more than the solver's 2^31: the domain is too large for dp = "
+                            f"{_g(section['dp'])} m")
+        line = f"{name}: {made} and {_count(counts['cells'])} cells, needing {needing}; {have}"
+        if available is not None and need > available:
+            line += "; more than is available now"
+        lines.append(line + "".join(f"; {n}" for n in counts["notes"]))
+    return lines

@@ -307,8 +307,12 @@ def solve(p, section: dict) -> None:
                     solver.step(dt)
                     for b in enveloped.values():
                         b.impulse += dt * solver.body_forces(b.name)
+                elapsed = solver.time - t_start
                 for b in enveloped.values():
-                    b.impulse /= solver.time - t_start
+                    if elapsed > 0:
+                        b.impulse /= elapsed
+                    else:   # a window within 1e-12 t of its end (rounding): no SPH step
+                        b.impulse[:] = solver.body_forces(b.name)
             if bodies:
                 send_loads(lambda b: b.impulse, p.write, window)
             if finisher is None:

@@ -6,6 +6,8 @@ fluid case is actually validated.
 """
 from __future__ import annotations
 
+import math
+
 from protocol.schema import (CaseError, Table, TableMap, non_negative, optional, positive,
                              required, validate)
 
@@ -128,3 +130,216 @@ def __getattr__(name):  # `SECTION` for `cosim keys`, built on first use
     if name == "SECTION":
         return section_table()
     raise AttributeError(name)
+
+
+# ---------------------------------------------------------------- resources (cosim check)
+# What the fluid process will allocate, estimated from the section alone, without building
+# a particle (a case with a tiny dp is refused in milliseconds). The arrays are those of
+# FluidSolver.__init__ (fluid_node/sph/solver.py); docs/fluid.md "Memory" derives the figures.
+
+#: Per particle, always: S [n, 8], S0 [n, 7], A [n, 5], _scratch [n, 8] float64 (28 x 8 =
+#: 224 B); ids, _cell, _perm, _cellid, _iscratch int64 (5 x 8 = 40 B); kind int8 (1 B). The
+#: same arrays as FluidSolver.memory_bytes() (less its cell arrays).
+PARTICLE_BYTES = 28 * 8 + 5 * 8 + 1           # 265
+#: laminar_sps only: tau and gv [n, 6] float64 (otherwise [1, 6]).
+SPS_BYTES = 12 * 8                             # 96
+#: serial-implicit only: the checkpoint save_state() keeps, S [n, 8] float64, ids int64,
+#: kind int8 (and tau [n, 6] with laminar_sps, SPS_CHECKPOINT_BYTES).
+CHECKPOINT_BYTES = 8 * 8 + 8 + 1               # 73
+SPS_CHECKPOINT_BYTES = 6 * 8                   # 48
+#: Set-up, measured: the generated pos [n, 3], vel [n, 3], rho [n] float64 and kind [n] int8
+#: (57 B) exist up to four times over while the particles are made (geometry.build's lists
+#: and concatenations, the Geometry, the copy inside the domain: 228 B), and the allocator
+#: keeps most of it resident afterwards. Peak resident memory above the imports, less the
+#: arrays counted here: 244 B/particle (2-D dam break, 515,018 particles), 195 and 286 B
+#: (3-D dam break, 643,088 and 310,770).
+SETUP_BYTES = 250
+#: Moving boundary particles (envelopes, the piston) also have _body_pos, _body_vel,
+#: _body_force [n, 3] float64.
+BODY_BYTES = 9 * 8                             # 72
+#: Wall particles: the fluid node's wall_positions() copy [n, 3] and the cKDTree it builds on
+#: it (its own copy of the data, an index array, the nodes): measured 90 B (151,170 walls).
+WALL_BYTES = 90
+#: One neighbour-search cell: _counts and _cstart int64.
+CELL_BYTES = 16
+#: Generating one lattice (geometry._lattice: three meshgrid arrays and the stacked [m, 3]
+#: float64, two bool masks): a tank's lattice spans its whole outer box, walls and inside
+#: (measured 48 B: 789 MiB for the 17.2 million points of the 3-D blade case's tank).
+LATTICE_BYTES = 6 * 8 + 2                      # 50
+#: The process itself: Python, NumPy, SciPy, Zenoh, h5py (140 MiB) and Numba's kernels
+#: (another 60 MiB loaded from its cache, 115 MiB compiled cold: peak 254 MiB for the 3-D dam
+#: break's 35,712 particles with an empty cache, 202 MiB with it warm).
+BASE_BYTES = 250 * 2 ** 20
+
+
+def _along(lo: float, hi: float, dp: float) -> float:
+    """Lattice points along one axis, as geometry._lattice: max(1, round((hi - lo) / dp)); a
+    float, so an absurd dp gives a huge number (or inf) instead of an overflow."""
+    x = (hi - lo) / dp
+    if not math.isfinite(x):
+        return math.inf
+    return float(max(1, round(x))) if x < 1e15 else x
+
+
+def _product(xs) -> float:
+    out = 1.0
+    for x in xs:
+        out *= x
+    return out
+
+
+def _classes(sizes: list[tuple], skip) -> float:
+    """Points of a lattice whose axes are split into classes (one size per class), summed over
+    the class combinations that `skip` does not drop (no subtraction: no inf - inf)."""
+    import itertools
+    total = 0.0
+    for combo in itertools.product(*[range(len(s)) for s in sizes]):
+        if not skip(combo):
+            total += _product(s[c] for s, c in zip(sizes, combo))
+    return total
+
+
+def estimate_particles(section: dict, body_lengths: dict | None = None) -> dict:
+    """Particles the fluid section will create, counted from the lattices geometry.py and the
+    solver generate, without generating them. `section`: validated (validate_section).
+    `body_lengths`: {body: beam length, m} for the envelope bodies (from the structure's
+    section); a body without one is not counted (named in 'notes').
+
+    Returns {'fluid', 'walls', 'bodies', 'total', 'cells', 'lattice', 'notes'} (floats).
+    Exact for walls (less coincident particles of touching boxes), fills (less the fluid that
+    overlaps walls, other fills, bodies, or lies outside an explicit domain: an upper bound),
+    the piston and envelopes; fluid behind the piston face is subtracted as the solver does.
+    'cells': the neighbour-search cells of the domain (automatic bounds from the particles'
+    bounding box); 'lattice': the largest single lattice generated (a tank's outer box).
+    """
+    d, dp = section["dimensions"], section["dp"]
+    lengths = body_lengths or {}
+    axes = ("x", "z") if d == 2 else ("x", "y", "z")
+    notes = []
+    walls, lattice = 0.0, 0.0
+    lo_bb, hi_bb = [math.inf] * d, [-math.inf] * d
+
+    def extent(lo, hi):
+        for k in range(d):
+            lo_bb[k], hi_bb[k] = min(lo_bb[k], lo[k]), max(hi_bb[k], hi[k])
+
+    for b in section["boxes"]:
+        lo, L = b["min"], b["layers"]
+        n = [_along(lo[k], b["max"][k], dp) for k in range(d)]
+        hi = [lo[k] + n[k] * dp for k in range(d)]          # snapped, as geometry._snap
+        if b["kind"] == "tank":
+            lattice = max(lattice, _product(x + 2 * L for x in n))
+            open_ = {(axes.index(f[0]), 0 if f[1] == "-" else 2) for f in b["open"]}
+            walls += _classes([(L, x, L) for x in n],
+                              lambda c: all(i == 1 for i in c)
+                              or any((k, i) in open_ for k, i in enumerate(c)))
+            extent([lo[k] - (L - 0.5) * dp for k in range(d)],
+                   [hi[k] + ((L - 0.5) * dp if (k, 2) not in open_ else -0.5 * dp)
+                    for k in range(d)])
+        else:
+            lattice = max(lattice, _product(n))
+            walls += _classes([(min(x, 2 * L), max(0.0, x - 2 * L)) for x in n],
+                              lambda c: all(i == 1 for i in c))
+            extent([lo[k] + 0.5 * dp for k in range(d)], [hi[k] - 0.5 * dp for k in range(d)])
+    fluid = 0.0
+    fill_n = []
+    for f in section["fills"]:
+        lo = f["min"]
+        n = [_along(lo[k], f["max"][k], dp) for k in range(d)]
+        fill_n.append(n)
+        fluid += _product(n)
+        lattice = max(lattice, _product(n))
+        extent([lo[k] + 0.5 * dp for k in range(d)],
+               [lo[k] + (n[k] - 0.5) * dp for k in range(d)])
+    bodies = 0.0
+    wm = section.get("wavemaker")
+    if wm is not None:
+        fills = section["fills"]
+        bed = min(f["min"][-1] for f in fills)
+        top = max(f["surface"] if f["surface"] is not None
+                  else f["min"][-1] + n[-1] * dp for f, n in zip(fills, fill_n))
+        depth = wm["depth"] or (top - bed)
+        nz = _along(0.0, depth + (wm["freeboard"] or 2.0 * wm["height"]), dp)
+        y0 = 0.0
+        if d == 3:
+            dom = section["domain"]
+            if 1 in dom["periodic_index"]:
+                y0, y1 = dom["min"][1], dom["max"][1]
+            else:
+                y0, y1 = min(f["min"][1] for f in fills), max(f["max"][1] for f in fills)
+            ny = _along(y0, y1, dp)
+        else:
+            ny = 1.0
+        bodies += wm["layers"] * ny * nz
+        try:   # the automatic domain holds the piston's sweep, as in FluidSolver
+            from .waves import PistonWavemaker
+            w = PistonWavemaker(wm["height"], wm["period"], depth, order=wm["order"],
+                                ramp_periods=wm["ramp_periods"])
+            amp = 0.5 * w.stroke + abs(w.a2)
+        except (ValueError, ArithmeticError):   # the solver reports it
+            amp = 0.0
+        lo = [wm["x"] - (wm["layers"] - 0.5) * dp - amp, bed + 0.5 * dp]
+        hi = [wm["x"] - 0.5 * dp + amp, bed + (nz - 0.5) * dp]
+        if d == 3:
+            lo.insert(1, y0 + 0.5 * dp)
+            hi.insert(1, y0 + (ny - 0.5) * dp)
+        extent(lo, hi)
+        # the fluid behind the piston's face (x below it, within its height) is not created
+        z_lo, z_hi = bed, bed + nz * dp
+        for f, n in zip(fills, fill_n):
+            if not all(map(math.isfinite, n)):
+                continue
+            lo = f["min"]
+            nx = sum(1 for i in range(int(n[0])) if lo[0] + (i + 0.5) * dp < wm["x"]) \
+                if n[0] < 1e7 else max(0.0, min(n[0], (wm["x"] - lo[0]) / dp))
+            nzb = sum(1 for i in range(int(n[-1]))
+                      if z_lo - 0.5 * dp <= lo[-1] + (i + 0.5) * dp - 0.5 * dp <= z_hi) \
+                if n[-1] < 1e7 else n[-1]
+            fluid -= nx * nzb * (n[1] if d == 3 else 1.0)
+    for name, b in section["bodies"].items():
+        if b["model"] != "envelope":
+            continue          # a Morison line load has no particles
+        if name not in lengths:
+            notes.append(f"body {name!r}: its length is not known here, its envelope is not "
+                         f"counted")
+            continue
+        n_w = _along(0.0, b["width"], dp) if d == 3 else 1.0
+        bodies += _along(0.0, lengths[name], dp) * n_w * b["layers"]
+    # the domain and its cells, as FluidSolver.__init__ (cells of 2h / REACH)
+    from .sph.scheme import REACH
+    h = section["coefh"] * math.sqrt(d) * dp
+    cmin = 2 * h / REACH
+    dom = section["domain"]
+    cells = 1.0
+    for k in range(d):
+        lo = dom["min"][k] if dom["min"] else None
+        hi = dom["max"][k] if dom["max"] else None
+        if lo is None or hi is None:
+            size = hi_bb[k] - lo_bb[k] if math.isfinite(hi_bb[k] - lo_bb[k]) else 0.0
+            grow = dom["margin"] * size + 2 * h
+            lo = lo_bb[k] - grow if lo is None else lo
+            hi = hi_bb[k] + grow if hi is None else hi
+        length = (hi - lo) / cmin
+        if not math.isfinite(length):
+            cells = math.inf
+        elif k in dom["periodic_index"]:
+            cells *= max(1.0, math.floor(length))
+        else:
+            cells *= max(1.0, math.ceil(length))
+    total = fluid + walls + bodies
+    return {"fluid": fluid, "walls": walls, "bodies": bodies, "total": total, "cells": cells,
+            "lattice": lattice, "notes": notes}
+
+
+def estimate_memory(section: dict, counts: dict, implicit: bool = False) -> float:
+    """Peak bytes of the fluid process for the counts of estimate_particles: the process, plus
+    the larger of the set-up peak (the solver's arrays while the generated ones are still
+    alive) and the largest lattice generated (with the walls already made)."""
+    sps = section["viscosity"]["model"] == "laminar_sps"
+    per = PARTICLE_BYTES + SETUP_BYTES + (SPS_BYTES if sps else 0)
+    if implicit:
+        per += CHECKPOINT_BYTES + (SPS_CHECKPOINT_BYTES if sps else 0)
+    run = counts["total"] * per + counts["bodies"] * BODY_BYTES + \
+        counts["walls"] * WALL_BYTES + counts["cells"] * CELL_BYTES
+    generate = counts["lattice"] * LATTICE_BYTES + counts["walls"] * 3 * 8
+    return BASE_BYTES + max(run, generate)

@@ -1,0 +1,2 @@
+"""A backend module that fails while it is imported (not with an ImportError)."""
+raise RuntimeError("boom")
