@@ -50,7 +50,7 @@ DISAPPEARED_GRACE_S = 1.0
 STALL_BEFORE_FIRST_WINDOW_S = 300.0   # the first window may include Numba compiles
 STALL_MIN_S = 30.0
 STALL_WINDOWS = 20.0                  # x the slowest window so far (the first one excepted)
-MAX_QUEUED_BYTES = 256 * 2 ** 20      # events waiting for the main thread
+MAX_QUEUED_BYTES = 64 * 2 ** 20       # events waiting for the main thread
 MAX_WARNINGS = 20
 
 
@@ -108,7 +108,7 @@ class Broker:
         self.members = {n: Member(n, case[n]["node"]) for n in names}
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self._queued_bytes = 0
-        self._warnings = 0
+        self._warnings: dict[str, int] = {}
         self._stop: RunStopped | None = None
         self.start_sent = False
         self.session = session
@@ -155,11 +155,13 @@ class Broker:
         except Exception as e:  # noqa: BLE001 - the session may be gone; still close the file
             self._warn(f"could not tell the participants to stop: {e}")
 
-    def _warn(self, text: str) -> None:
-        self._warnings += 1
-        if self._warnings <= MAX_WARNINGS:
-            print(f"cosim: warning: {text}" + (" (further warnings are only counted)" if
-                  self._warnings == MAX_WARNINGS else ""), file=sys.stderr, flush=True)
+    def _warn(self, text: str, kind: str = "other") -> None:
+        """A warning on stderr; a flood of one kind is cut to MAX_WARNINGS lines."""
+        n = self._warnings.get(kind, 0) + 1
+        self._warnings[kind] = n
+        if n <= MAX_WARNINGS:
+            print(f"cosim: warning: {text}" + (f" (further warnings of this kind are only "
+                  f"counted)" if n == MAX_WARNINGS else ""), file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:
@@ -400,7 +402,7 @@ class Broker:
         kind, payload = ev
         if kind == "oversize":
             self._warn(f"refused a control message of {payload} bytes (the bound is "
-                       f"{MAX_CONTROL_BYTES}, and {MAX_QUEUED_BYTES} queued)")
+                       f"{MAX_CONTROL_BYTES}, and {MAX_QUEUED_BYTES} queued)", "oversize")
             return
         if kind == "alive":
             who, up = payload
@@ -417,7 +419,7 @@ class Broker:
             # plane between solvers is where non-finite values are refused.
             msg = check_control(decode(payload, check_finite=False))
         except ProtocolError as e:
-            self._warn(f"dropped a malformed control message: {e}")
+            self._warn(f"dropped a malformed control message: {e}", "malformed")
             return
         if msg.run_id != self.run_id:
             return

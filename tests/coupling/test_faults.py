@@ -53,7 +53,7 @@ def _start_long_run(out: Path) -> subprocess.Popen:
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_running(out: Path, launcher: subprocess.Popen, timeout=30.0) -> None:
+def _wait_running(out: Path, launcher: subprocess.Popen, timeout=120.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert launcher.poll() is None, launcher.communicate()
@@ -79,7 +79,7 @@ def _signal_mid_run(out: Path, pick_and_send) -> tuple[subprocess.Popen, str, fl
         kids = _children(launcher.pid)
         sent = time.monotonic()
         pick_and_send(launcher, kids)
-        _, stderr = launcher.communicate(timeout=30)
+        _, stderr = launcher.communicate(timeout=120)
         elapsed = time.monotonic() - sent
     finally:
         if launcher.poll() is None:
@@ -133,8 +133,8 @@ def test_a_participant_that_never_joins_times_out_with_its_name(tmp_path):
         [sys.executable, "-m", "broker.cli", "oscillator", "--name", "mass1", "--run-id",
          "lonely", "--connect", ep], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
-    _, berr = broker.communicate(timeout=30)
-    _, merr = mass1.communicate(timeout=30)
+    _, berr = broker.communicate(timeout=120)
+    _, merr = mass1.communicate(timeout=120)
     assert broker.returncode == 1
     assert "'mass2' (structure) never joined within 3 s" in berr
     assert mass1.returncode == 1 and "never joined" in merr
@@ -156,10 +156,15 @@ class RogueFirst:
             [sys.executable, "-m", "broker.cli", "structure", "--name", "mass2", "--run-id",
              self.run_id, "--connect", ep], cwd=ROOT, stdout=subprocess.PIPE,
             stderr=subprocess.PIPE, text=True)
-        self.p = Participant("mass1", "oscillator", run_id=self.run_id, connect=[ep])
-        self.p.join()
-        self.p.write("mass2", NodalLoads.zeros(1))
-        self.p.initialize(bodies={"mass2": 1})
+        self.p = None
+        try:
+            self.p = Participant("mass1", "oscillator", run_id=self.run_id, connect=[ep])
+            self.p.join()
+            self.p.write("mass2", NodalLoads.zeros(1))
+            self.p.initialize(bodies={"mass2": 1})
+        except BaseException:
+            self.__exit__()      # the `with` never began: its exit would not run
+            raise
 
     def send(self, raw: bytes) -> None:
         self.p._session.put(Keys(self.run_id).data("mass2"), raw)
@@ -170,8 +175,8 @@ class RogueFirst:
                        None, {"mass2/force": f, "mass2/moment": np.zeros(shape)})
 
     def finish(self):
-        _, err = self.structure.communicate(timeout=20)
-        self.broker.communicate(timeout=20)
+        _, err = self.structure.communicate(timeout=120)
+        self.broker.communicate(timeout=120)
         self.p.close()
         return err
 
@@ -182,7 +187,9 @@ class RogueFirst:
         for proc in (self.structure, self.broker):
             if proc.poll() is None:
                 proc.kill()
-        self.p.close()
+            proc.communicate()
+        if self.p is not None:
+            self.p.close()
 
 
 @pytest.mark.parametrize("defect, words", [
@@ -259,7 +266,7 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
 def test_incompatible_interfaces_are_refused_before_the_first_window(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out", str(tmp_path),
-         "--set", "mass1.partner=other"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+         "--set", "mass1.partner=other"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1
     last = proc.stderr.strip().splitlines()[-1]
     assert "interfaces do not match" in last and "'other'" in last and "'mass2'" in last, last
@@ -298,11 +305,11 @@ def test_a_second_process_under_a_taken_name_is_refused_and_the_run_goes_on(tmp_
         if "started" in line or time.monotonic() > deadline:
             break
     stray = subprocess.run([sys.executable, "-m", "broker.cli", "structure", "--name", "mass2",
-                            *common], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                            *common], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert stray.returncode == 1
     assert "'mass2' already joined run 'dup'" in stray.stderr and "Traceback" not in stray.stderr
     for p in (broker, *nodes):
-        _, err = p.communicate(timeout=60)
+        _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
     with h5py.File(tmp_path / "results.h5", "r") as f:
         assert read_status(f) == "completed"

@@ -317,3 +317,148 @@ def test_no_router_is_one_line_without_zenoh_internals(tmp_path):
     assert lines == [f"cosim: error: mass1: cannot reach the broker's router at {ep} within 2 s: "
                      f"is the broker running, listening there, and is this process given the "
                      f"run's credentials?"], lines
+
+
+# ------------------------------------------------------------------ the bus
+def _listening_ports(pid: int) -> set[int]:
+    """TCP ports a process listens on (its socket inodes matched in /proc/net/tcp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            link = os.readlink(fd)
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    ports = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:
+                ports.add(int(f[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def test_a_process_without_the_runs_credentials_can_neither_publish_nor_read(tmp_path):
+    import zenoh
+
+    from protocol.messages import Message, MsgType, encode
+    from protocol.session import Credentials, Keys, session_config
+    out = tmp_path / "run"
+    launcher = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
+    try:
+        _wait_for("the first windows", lambda: _windows(out) > 20, launcher)
+        with h5py.File(out / "results.h5", "r", swmr=True) as f:
+            run_id = f.attrs["run_id"]
+        kids = _children(launcher.pid)
+        router = next(c for c in kids.values() if "broker.cli broker" in c)
+        router_port = int(router.split("--listen tcp/127.0.0.1:")[1].split()[0])
+        ports = {router_port}
+        for pid, cmd in kids.items():
+            if "--name mass" in cmd:
+                ports |= _listening_ports(pid)
+        assert len(ports) >= 3, ports          # the router and each participant's own port
+        keys = Keys(run_id)
+        for port in sorted(ports):
+            ep = f"tcp/127.0.0.1:{port}"
+            for creds in (None, Credentials(f"cosim-{run_id}", "a-wrong-password")):
+                # A session that does not give up: it opens, and then tries everything.
+                conf = session_config("peer", connect=[ep], listen=[], connect_timeout=1,
+                                      credentials=creds)
+                conf.insert_json5("connect/exit_on_failure", "false")
+                rogue = zenoh.open(conf)
+                heard = []   # (keys the rogue never puts on: its own puts come back to it)
+                sub = rogue.declare_subscriber(keys.data("mass1"), heard.append)
+                beats = rogue.declare_subscriber(keys.control("mass1"), heard.append)
+                forged = encode(Message(MsgType.ABORT, run_id, "broker",
+                                        meta={"reason": "forged"}))
+                for _ in range(20):
+                    rogue.put(keys.broadcast, forged)
+                    rogue.put(keys.to_broker, os.urandom(64))
+                    rogue.put(keys.data("mass2"), os.urandom(64))
+                    time.sleep(0.05)
+                assert not rogue.info.peers_zid() and not rogue.info.routers_zid(), ep
+                assert not heard, (ep, len(heard))
+                tokens = list(rogue.liveliness().get(keys.alive_all, timeout=1.0))
+                assert not [t for t in tokens if t.ok is not None], ep
+                sub.undeclare()
+                beats.undeclare()
+                rogue.close()
+        n = _windows(out)
+        _wait_for("more windows", lambda: _windows(out) > n + 20, launcher)
+        launcher.send_signal(signal.SIGINT)
+        _finish(launcher)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 130
+    with h5py.File(out / "results.h5", "r") as f:
+        assert read_status(f) == "interrupted: interrupted by the user (Ctrl-C)"
+
+
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def test_malformed_and_oversized_control_messages_are_dropped_and_the_run_goes_on(tmp_path):
+    """An insider (a process given the run's credentials) that sends garbage: random bytes
+    to everyone, a REPORT without its windows, a message over the size bound and a flood of
+    1 MiB messages. Nothing stops the run, the broker's memory stays bounded."""
+    import zenoh
+
+    from protocol.messages import MAX_CONTROL_BYTES, Message, MsgType, encode
+    from protocol.session import Credentials, Keys, free_tcp_port, open_session, session_config
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    creds = Credentials.generate("insider")
+    env = dict(os.environ, COSIM_CREDENTIALS=creds.to_env())
+    common = ["--run-id", "insider"]
+    broker = subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "broker", str(OSCILLATOR), "--out", str(tmp_path),
+         *common, "--listen", ep, "--set", "run.end_time=10000", *EXPLICIT],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    nodes = [subprocess.Popen([sys.executable, "-m", "broker.cli", kind, "--name", name, *common,
+                               "--connect", ep], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env)
+             for kind, name in (("oscillator", "mass1"), ("structure", "mass2"))]
+    try:
+        out = tmp_path
+        _wait_for("the first windows", lambda: _windows(out) > 20, broker)
+        s = open_session(session_config("peer", connect=[ep], listen=[], credentials=creds))
+        keys = Keys("insider")
+        rss0 = _rss_kib(broker.pid)
+        to_all = s.declare_publisher(keys.broadcast)
+        _wait_for("routes to the participants", lambda: to_all.matching_status.matching)
+        to_all.put(os.urandom(100))
+        s.put(keys.to_broker, os.urandom(100))
+        s.put(keys.to_broker, encode(Message(MsgType.REPORT, "insider", "mass1",
+                                             meta={"pid": nodes[0].pid})))
+        s.put(keys.to_broker, b"\0" * (MAX_CONTROL_BYTES + 1),
+              congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(1.0)
+        blob = b"\0" * 2 ** 20
+        for _ in range(400):
+            s.put(keys.to_broker, blob)
+        peak = max(_rss_kib(broker.pid) for _ in range(10) if not time.sleep(0.1))
+        s.close()
+        n = _windows(out)
+        _wait_for("more windows", lambda: _windows(out) > n + 50, broker)
+        broker.send_signal(signal.SIGINT)
+        berr = _finish(broker)
+        errs = [_finish(p) for p in nodes]
+    finally:
+        for p in (broker, *nodes):
+            if p.poll() is None:
+                p.kill()
+    assert broker.returncode == 130, berr
+    assert "Traceback" not in berr + "".join(errs)
+    assert "dropped a malformed control message" in berr and "field 'windows' is missing" in berr
+    assert f"refused a control message of {MAX_CONTROL_BYTES + 1} bytes" in berr
+    assert "mass1 dropped a control message" in errs[0] + errs[1]
+    # 400 MiB were sent; what the broker kept is bounded by its queue limit (64 MiB) and
+    # Zenoh's own buffers, far below the flood.
+    assert peak - rss0 < 200 * 1024, (rss0, peak)
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert read_status(f) == "interrupted: interrupted by the user (Ctrl-C)"
