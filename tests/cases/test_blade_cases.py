@@ -76,6 +76,7 @@ def still(tmp_path_factory):
     return still_run(tmp_path_factory.mktemp("still"))
 
 
+@pytest.mark.slow
 def test_structure_receives_the_force_the_fluid_sends(still_full):
     """The same numbers summed in a different order: equal to 1e-12 of the force."""
     tf, ff = still_full["fluid/time"], still_full["fluid/bodies/blade/force"]
@@ -90,6 +91,7 @@ def test_structure_receives_the_force_the_fluid_sends(still_full):
 TOP_LOAD = -RHO * G * (0.3 - 0.24) * 3 * 0.02 * 0.02   # N, the envelope's top face
 
 
+@pytest.mark.slow
 def test_full_pressure_loads_the_envelope_top(still_full):
     """At t0 the envelope (3 dp = 0.06 m thick, 0.2 m long, on the measurement box) gets
     the still water's pressure on its top face only: Fz = -rho g (d - z_top) 3 dp x width
@@ -103,6 +105,7 @@ def test_full_pressure_loads_the_envelope_top(still_full):
     assert abs(f0[0]) < 1e-9 * abs(f0[2]), f0
 
 
+@pytest.mark.slow
 def test_thin_blade_settings_remove_the_still_water_load(still):
     """block_axial and pressure = "dynamic" leave the still blade with less than 1 % of
     that top-face load (the fluid's own hydrostatic error, 1-2 %, acts on the envelope's
@@ -111,6 +114,7 @@ def test_thin_blade_settings_remove_the_still_water_load(still):
     assert np.abs(f).max() < 0.01 * abs(TOP_LOAD), f
 
 
+@pytest.mark.slow
 def test_still_blade_does_not_move_in_the_first_ms(still):
     """initial = "static" starts the blade in equilibrium in still water; in 2 ms its tip
     moves by less than 1e-6 m (0.005 % of dp)."""
@@ -129,6 +133,7 @@ def sway_run(tmp_path, case, dp, end_time):
                                      "probes/u_blade", "fluid/bodies/blade/interface_energy")}
 
 
+@pytest.mark.slow
 def test_l20_tip_follows_the_near_bed_velocity(tmp_path):
     """l = 20 cm at the default dp to 5 s: the first wave reaches the blade at about 3.5 s.
     Over 3.5-5 s the tip's x velocity has the sign of the velocity probe's u 15 cm upstream
@@ -158,6 +163,7 @@ def assert_sways_with_the_flow(r):
 @pytest.mark.xfail(strict=True, reason="the 5 cm blade is 1-2 envelope particles long at "
                    "dp = 0.04-0.02 m and is pushed over before the first wave (docs/blades.md "
                    "'Comparison'); the paper's blade stays upright")
+@pytest.mark.slow
 def test_l05_stays_upright(tmp_path):
     """The 5 cm blade (Cauchy number 1) stays upright: its tip keeps 95 % of its height
     above the base (tilt below 18 deg) through the first wave at the blade."""
@@ -167,6 +173,7 @@ def test_l05_stays_upright(tmp_path):
     assert height.min() > 0.95
 
 
+@pytest.mark.slow
 def test_a_blade_bent_into_the_box_stops_the_run(tmp_path):
     """The beam has no contact: at dp = 0.04 m the 20 cm blade's 12 cm envelope is pressed
     flat within a second and its nodes reach the box it stands on; the fluid node stops the
@@ -199,6 +206,7 @@ def morison_l20(tmp_path_factory):
     return morison_run(tmp_path_factory.mktemp("m20"), "blade_waves_2d_morison_l20.toml", 5.0)
 
 
+@pytest.mark.slow
 def test_morison_l20_sways_with_the_first_wave(morison_l20):
     """As the resolved blade's test: over 3.5-5 s the tip's x velocity has the sign of u
     15 cm upstream in > 60 % of the rows where |u| > 0.03 m/s, it sways by more than 2 cm
@@ -207,6 +215,7 @@ def test_morison_l20_sways_with_the_first_wave(morison_l20):
     assert_sways_with_the_flow(morison_l20)
 
 
+@pytest.mark.slow
 def test_morison_structure_receives_the_force_the_fluid_sends(morison_l20):
     """Every window's line load arrives as sent (1e-12 of the largest force), and the
     blade is loaded (more than 1 mN: the wave reaches it)."""
@@ -218,6 +227,7 @@ def test_morison_structure_receives_the_force_the_fluid_sends(morison_l20):
     np.testing.assert_allclose(ff, fs, rtol=0, atol=1e-12 * scale)
 
 
+@pytest.mark.slow
 def test_morison_reaction_reaches_the_fluid(morison_l20, tmp_path):
     """The same run with spacing = 0 (no reaction on the fluid) has a different velocity
     15 cm upstream (the blade's wake and reflection), but only slightly: one 2 cm blade per
@@ -233,6 +243,7 @@ def test_morison_reaction_reaches_the_fluid(morison_l20, tmp_path):
     assert diff < 0.1 * np.abs(u0).max(), (diff, np.abs(u0).max())
 
 
+@pytest.mark.slow
 def test_morison_l05_stays_upright(tmp_path):
     """The 5 cm blade (Cauchy number 1) stays upright through the first wave, as the
     paper's and the experiment's: its tip keeps 95 % of its height above the base (the

@@ -8,8 +8,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from broker.results import open_results, read_status
+
+pytestmark = pytest.mark.slow   # a ramped cosim run, over a minute
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,10 +10,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from broker.results import open_results, read_status
 from tests.coupling.conftest import assert_documented
 from tests.fluid.cases import DATA
+
+pytestmark = pytest.mark.slow   # cosim runs, 9-15 s each
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,10 +8,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from broker.results import open_results, read_status
 from tests.cases.test_dam_break_cases import run_case
 from tests.coupling.conftest import assert_documented
+
+pytestmark = pytest.mark.slow   # a cosim run, about 10 s
 
 DP = 0.03   # divides the 0.3 m depth (a fill is snapped to whole dp)
 

@@ -16,6 +16,7 @@ def _block(x0, x1, z0, z1, dp=DP):
     return np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], axis=1)
 
 
+@pytest.mark.slow
 def test_submerged_body_feels_buoyancy():
     """A fixed block in a tank at rest: the fluid force is rho g A per metre of depth.
     Tolerance 3 %: the solver's hydrostatic pressure is within 2 % of rho g (H - z)
@@ -104,6 +105,7 @@ def test_bad_bodies_are_refused():
         s.set_body_motion("b", far, np.zeros_like(far))
 
 
+@pytest.mark.slow
 def test_dynamic_pressure_leaves_no_force_in_still_water():
     """body_pressure = "dynamic": the body's force comes from the pressure less the still
     water's rho0 g (surface - z), so the submerged block of the buoyancy test feels almost

@@ -7,6 +7,8 @@ from fluid_node.sph import FluidSolver
 
 from .cases import dam_break_2d, experiment_band, nearest_experiment_error, run_front
 
+pytestmark = pytest.mark.slow   # three resolutions of the dam break, minutes
+
 A = 0.25
 # Published range both experiments cover with our 5.5 a tank (the front hits the far wall
 # at Z = 5.5, T ~ 4.2): T from the first Martin & Moyce point to 4.

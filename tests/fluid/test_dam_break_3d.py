@@ -1,9 +1,12 @@
 """3-D dam break (coarse): the surge front of the 3-D solver against the 2-D one."""
 import numpy as np
+import pytest
 
 from fluid_node.sph import FluidSolver
 
 from .cases import dam_break_2d, dam_break_3d, run_front
+
+pytestmark = pytest.mark.slow   # a 3-D dam break, minutes
 
 A = 0.25
 T = np.array([1.0, 1.5, 2.0, 2.5, 3.0])

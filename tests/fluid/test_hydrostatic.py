@@ -4,6 +4,8 @@ import pytest
 
 from fluid_node.sph import FluidSolver
 
+pytestmark = pytest.mark.slow   # the tank's module fixture settles for 20-40 s
+
 H = 0.5        # water depth [m]
 DP = 0.02      # 25 particle layers over the depth: coarse, fits the test budget
 DEPTHS = [0.1, 0.2, 0.3, 0.4]

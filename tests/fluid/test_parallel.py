@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow   # subprocess runs, 5-90 s each
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = """
 import json, sys, numpy as np

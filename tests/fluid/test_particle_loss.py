@@ -18,6 +18,7 @@ def outflow(max_lost_fraction):
                 limits=dict(max_lost_fraction=max_lost_fraction))
 
 
+@pytest.mark.slow
 def test_lost_particles_are_counted():
     s = FluidSolver(outflow(1.0))
     n0 = s.particle_counts()["fluid"]

@@ -17,8 +17,10 @@ def box(dim, visc, ddt, n=12, dp=0.01):
 
 @pytest.mark.parametrize("dim,visc,ddt", [(2, "artificial", "fourtakas"),
                                           (2, "laminar_sps", "molteni"),
-                                          (3, "artificial", "fourtakas"),
-                                          (3, "laminar_sps", "none")])
+                                          pytest.param(3, "artificial", "fourtakas",
+                                                       marks=pytest.mark.slow),
+                                          pytest.param(3, "laminar_sps", "none",
+                                                       marks=pytest.mark.slow)])
 def test_momentum_conserved(dim, visc, ddt):
     s = FluidSolver(box(dim, visc, ddt, n=20 if dim == 2 else 12))
     rng = np.random.default_rng(1)

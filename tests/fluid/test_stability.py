@@ -28,7 +28,12 @@ def reference(coefsound):
     return _REF[coefsound]
 
 
-@pytest.mark.parametrize("cfl,coefsound", [(0.4, 10), (0.7, 10), (0.4, 40), (0.7, 40)])
+# The quick subset keeps (0.7, 10); the others take 4-25 s, mostly the CFL 0.1 reference
+# run at coefsound 40.
+@pytest.mark.parametrize("cfl,coefsound", [pytest.param(0.4, 10, marks=pytest.mark.slow),
+                                           (0.7, 10),
+                                           pytest.param(0.4, 40, marks=pytest.mark.slow),
+                                           pytest.param(0.7, 40, marks=pytest.mark.slow)])
 def test_stable_range(cfl, coefsound):
     s = FluidSolver(dam_break_2d(a=A, res=10, cfl=cfl, coefsound=coefsound))
     z = run_front(s, A, [1.5, 3.0])

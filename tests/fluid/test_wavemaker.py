@@ -119,6 +119,7 @@ def test_case_errors_name_the_key(change, key):
         FluidSolver(sec)
 
 
+@pytest.mark.slow
 def test_generated_wave_amplitude_matches_madsen_transfer():
     """Coarse, short run: T = 1 s, H = 0.05 m, d = 0.3 m (kd = 1.37, L = 1.37 m, group
     velocity 0.93 m/s), first order (m1 = 1.30, stroke 38 mm), dp = 0.02 m (H = 2.5 dp),

@@ -11,6 +11,8 @@ from tests.coupling.conftest import cosim
 
 from .conftest import ROOT
 
+pytestmark = pytest.mark.slow   # cosim runs of the beam FMU, about 2 min
+
 CASE = ROOT / "cases" / "cantilever_elastica.toml"
 EI, L = 10.0, 1.0
 # The case's beam: E = 1.2e9 Pa, b x t = 0.1 x 0.01 m (I = b t^3 / 12), rho A = 1 kg/m.

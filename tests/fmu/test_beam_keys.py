@@ -97,6 +97,7 @@ def test_conflicts_and_fmus_without_beam_parameters(beam_fmu, spring_mass_fmu):
         load_case(CASE, ["structure.backend=fmu", "structure.bodies.beam.mass=lumpd"])
 
 
+@pytest.mark.slow
 def test_refusal_stops_cosim_run_with_one_line(tmp_path, beam_fmu):
     proc = cosim("run", CASE, "--out", tmp_path, "--set", "structure.backend=fmu",
                  "--set", "structure.bodies.beam.direction=[0.0, 0.0, 1.0]")

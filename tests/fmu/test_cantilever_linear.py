@@ -11,12 +11,15 @@ measured gap must match it."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from broker.results import open_results, read_status
 from structure_node.beam.reference import elastica
 from tests.coupling.conftest import cosim
 
 from .conftest import ROOT
+
+pytestmark = pytest.mark.slow   # two cosim runs, about 20 s
 
 CASE = ROOT / "cases" / "cantilever_linear.toml"
 P, L, EI = 0.2, 1.0, 10.0          # the case: tip load, length, E b t^3 / 12

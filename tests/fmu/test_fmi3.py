@@ -11,6 +11,8 @@ import pytest
 
 from .conftest import ROOT
 
+pytestmark = pytest.mark.slow   # builds the FMI 3.0 FMU, about 6 s
+
 SRC = ROOT / "fmus" / "spring_mass3"
 K, C, U0 = 39.47841760435743, 0.3, [0.1, 0.0, -0.2]
 VR = {"stiffness": 1, "damping": 2, "displacement": 6, "force": 15, "position": 18,

@@ -34,6 +34,7 @@ def _backend(fmu, gravity=(0.0, 0.0, 0.0), **keys):
                       gravity)
 
 
+@pytest.mark.slow
 def test_fmi3_fmu_in_the_oscillator_matches_fmi2_and_the_monolithic_solution(
         tmp_path, fmi3_built, spring_mass_fmu):
     runs = {name: run_oscillator(tmp_path / name, *IMPLICIT, "mass2.backend=fmu",

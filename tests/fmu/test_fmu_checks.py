@@ -32,7 +32,8 @@ def _edit(tmp_path, name, old, new, src=SPRING_MASS, file="modelDescription.xml"
     return d
 
 
-@pytest.mark.parametrize("src", [SPRING_MASS, BEAM], ids=["spring_mass", "beam"])
+@pytest.mark.parametrize("src", [SPRING_MASS, pytest.param(BEAM, marks=pytest.mark.slow)],
+                         ids=["spring_mass", "beam"])
 def test_fmpy_validation_passes_on_every_project_fmu(src, spring_mass_fmu, beam_fmu):
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
@@ -83,6 +84,7 @@ def test_fmu_that_does_not_load(tmp_path):
     assert "fmi2Instantiate returned NULL: fmi2Instantiate: GUID does not match" in str(e.value)
 
 
+@pytest.mark.slow
 def test_fmu_that_does_not_build_stops_the_run_with_the_compiler_error(tmp_path):
     d = _edit(tmp_path, "nobuild", r"static void model_defaults", "static void model_defaults oops",
               file="sources/model.c")
@@ -94,6 +96,7 @@ def test_fmu_that_does_not_build_stops_the_run_with_the_compiler_error(tmp_path)
     assert "model.c" in proc.stderr and "error" in proc.stderr
 
 
+@pytest.mark.slow
 def test_failing_do_step_stops_the_run_with_the_fmu_message(tmp_path, spring_mass_fmu):
     # 1e308 N on a 1 kg mass overflows in the second step: the FMU's own non-finite check
     # makes fmi2DoStep return fmi2Error, and its log line reaches the user.
@@ -124,6 +127,7 @@ def test_failing_call_in_process_carries_function_and_status(spring_mass_fmu):
     be.finalize()
 
 
+@pytest.mark.slow
 def test_state_save_restore_and_refusal_without_it(tmp_path, spring_mass_fmu):
     be = _backend(spring_mass_fmu, stiffness=10.0, displacement=[0.1, 0.0, 0.0])
     assert be.can_checkpoint

@@ -8,6 +8,8 @@ import pytest
 
 from tests.coupling.conftest import monolithic_trapezoid, run_oscillator
 
+pytestmark = pytest.mark.slow   # cosim runs, 15-20 s each
+
 IMPLICIT = ["coupling.scheme=serial-implicit", "coupling.acceleration=iqn-ils",
             "coupling.relative_tolerance=1e-12", "mass1.window=0.01", "run.end_time=1.0"]
 

@@ -14,6 +14,8 @@ import pytest
 
 from broker.results import open_results, read_status
 
+pytestmark = pytest.mark.slow   # three-process gate runs, 25-50 s each
+
 ROOT = Path(__file__).resolve().parents[2]
 GATE = ROOT / "cases" / "elastic_gate_2d.toml"
 COARSE = ["fluid.dp=0.0025", "fluid.bodies.gate.layers=2", "run.end_time=0.02",

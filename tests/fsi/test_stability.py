@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from broker.results import open_results, read_status
 
@@ -43,6 +44,7 @@ def test_explicit_coupling_of_a_light_gate_is_stopped_with_its_cause(tmp_path):
     assert e[-1, 0] / e[-1, 1] > 0.15
 
 
+@pytest.mark.slow
 def test_implicit_coupling_keeps_the_light_gate_stable(tmp_path):
     """Same gate, serial-implicit: converged windows leave almost no created energy (below
     1 % of the exchanged; measured < 1e-5) and the free end moves no faster than the water

@@ -82,6 +82,7 @@ def test_time_domain_period():
 
 # ---- energy ----
 
+@pytest.mark.slow
 def test_energy_bounded_without_dissipation():
     """rho_inf = 1 (trapezoidal rule), released from a small tip deflection (alpha = 1e-3,
     all modes excited, w_max dt ~ 1e3), 100 periods at 100 steps per period: the energy
@@ -100,6 +101,7 @@ def test_energy_bounded_without_dissipation():
     assert abs(e[-1000:].mean() - e[:1000].mean()) < 1e-6
 
 
+@pytest.mark.slow
 def test_energy_decays_with_numerical_dissipation_at_large_deflection():
     """rho_inf = 0.9 released from alpha = 1 (tip deflection 0.3 L): the high-frequency
     content is dissipated and the first mode keeps the energy: it rises at most 1e-4 above

@@ -56,6 +56,7 @@ def test_schedule_moves_only_when_told():
     assert OutputSchedule(0.0, 1.0).due(0.5, 0.01)   # rate 0: every window
 
 
+@pytest.mark.slow
 def test_output_rate_samples_the_cantilever(tmp_path):
     # 0.9 s of windows of 0.01 s at 7 Hz: grid points k/7 never fall within 1e-3 s of a
     # window end, so the expected rows are unambiguous (0.01, 0.15, 0.29, ..., 0.86, 0.9).
@@ -84,6 +85,7 @@ def test_output_rate_samples_the_cantilever(tmp_path):
     np.testing.assert_allclose(force, load[rows], rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow
 def test_default_writes_every_window(tmp_path):
     with run(tmp_path, "all", CANTILEVER, "run.end_time=0.2") as f:
         windows = f["coupling/structure/time"][:]
@@ -94,6 +96,7 @@ def test_default_writes_every_window(tmp_path):
     np.testing.assert_array_equal(tip, x[:, -1])
 
 
+@pytest.mark.slow
 def test_implicit_keeps_one_converged_row_per_due_window(tmp_path):
     # The oscillator case is serial-implicit (IQN-ILS): windows repeat several times. Rows
     # must follow the schedule with no duplicates, and hold the converged state: the same
