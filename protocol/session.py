@@ -195,6 +195,11 @@ def session_config(mode: str, *, listen: list[str] | None = None,
     # Shared memory would bypass that bound (measured on 1.10.2), and buys nothing for
     # messages of a few kilobytes.
     conf.insert_json5("transport/shared_memory/enabled", "false")
+    # Two peers told of each other by gossip both dialled at once, and with authentication
+    # the crossing handshakes sometimes left them with no link at all and no retry (4 of 40
+    # trials here); only the peer with the greater Zenoh id dials now.
+    conf.insert_json5("scouting/gossip/autoconnect_strategy",
+                      '{"peer": {"to_router": "always", "to_peer": "greater-zid"}}')
     if mode != "router" and connect:
         conf.insert_json5("connect/timeout_ms", str(int(max(connect_timeout, 1.0) * 1000)))
         conf.insert_json5("connect/exit_on_failure", "true")
