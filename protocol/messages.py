@@ -324,7 +324,8 @@ def check_control(msg: Message) -> Message:
                 raise ProtocolError(f"{what}: windows[{j}] is window {row['window']}, expected "
                                     f"{rows[j - 1]['window'] + 1}")
         for name, a in msg.arrays.items():
-            if a.ndim == 0 or a.shape[0] != len(rows):
+            # an output may be recorded in some windows only (a probe rate), never more
+            if a.ndim == 0 or a.shape[0] > len(rows):
                 raise ProtocolError(f"{what}: output {name!r} has {a.shape[0] if a.ndim else 0} "
                                     f"rows for {len(rows)} windows")
     if msg.type == MsgType.HEARTBEAT and "phase" in meta and meta["phase"] not in PHASES:
