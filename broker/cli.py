@@ -59,11 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--run-id", default="default", help="run id the participants must use")
     br.add_argument("--overwrite", action="store_true",
                     help="replace the results of an earlier run in --out")
-    where = br.add_mutually_exclusive_group()
-    where.add_argument("--listen", default=None,
-                       help="endpoint of the embedded router (default tcp/127.0.0.1:7447; "
-                            "tcp/0.0.0.0:7447 for other hosts)")
-    where.add_argument("--router", default=None,
+    br.add_argument("--listen", default=None,
+                    help="endpoint of the embedded router (default tcp/127.0.0.1:7447; "
+                         "tcp/0.0.0.0:7447 for other hosts); with --router, where the broker "
+                         "accepts the participants' direct links (default tcp/127.0.0.1:0)")
+    br.add_argument("--router", default=None,
                        help="connect to an external Zenoh router at this endpoint instead")
 
     for node in NODE_PROGRAMS:
@@ -141,7 +141,9 @@ def _broker(args, argv) -> int:
     check_run_id(args.run_id)
     credentials = Credentials.from_env()
     if args.router:
-        conf = session_config("peer", connect=[args.router], listen=[],
+        # a peer of the external router: the participants link to it directly
+        conf = session_config("peer", connect=[args.router],
+                              listen=[args.listen or "tcp/127.0.0.1:0"],
                               credentials=credentials)
     else:
         conf = session_config("router", listen=[args.listen or "tcp/127.0.0.1:7447"],

@@ -106,7 +106,10 @@ class Launcher:
         self.out = out_dir
         self.run_id = run_id or new_run_id(case_path)
         self.lock = lock
-        self.credentials = Credentials.generate(self.run_id)
+        # An external router is configured by its owner: the run then uses the credentials
+        # given in COSIM_CREDENTIALS (those its dictionary holds), if any.
+        self.credentials = Credentials.from_env() if case["network"]["router"] else \
+            Credentials.generate(self.run_id)
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.nodes: dict[str, str] = {}
@@ -125,8 +128,9 @@ class Launcher:
         # The broker records the user's command line, not only its own, in the manifest.
         env = dict(os.environ, PYTHONUNBUFFERED="1",
                    COSIM_LAUNCH_COMMAND=shlex.join(["cosim", *sys.argv[1:]]),
-                   **{CREDENTIALS_ENV: self.credentials.to_env(),
-                      LAUNCHER_PID_ENV: str(os.getpid()),
+                   **({CREDENTIALS_ENV: self.credentials.to_env()} if self.credentials
+                      else {}),
+                   **{LAUNCHER_PID_ENV: str(os.getpid()),
                       STOP_REQUEST_ENV: str(self.stop_request.resolve())})
         keep = ()
         if name == "broker" and self.lock is not None:
@@ -158,12 +162,17 @@ class Launcher:
         run_id = self.run_id
         if net["router"]:
             connect, listen = net["router"], None
+            if self.credentials is None:
+                print(f"cosim: warning: network.router = {net['router']!r} and no "
+                      f"COSIM_CREDENTIALS: the run's keys are open to anything that reaches "
+                      f"that router (docs/reliability.md)", file=sys.stderr, flush=True)
         else:
             port = net["port"] or free_tcp_port()
             connect = listen = f"tcp/127.0.0.1:{port}"
         sets = [a for kv in self.overrides for a in ("--set", kv)]
         broker_argv = ["broker", self.case_path, *sets, "--out", str(self.out), "--run-id", run_id]
-        broker_argv += ["--router", connect] if listen is None else ["--listen", listen]
+        broker_argv += ["--router", connect, "--listen", net["listen"]] if listen is None \
+            else ["--listen", listen]
         self._spawn("broker", broker_argv, progress_to_terminal=True)
         self.nodes["broker"] = "broker"
         for name in self.case["coupling"]["participants"]:
