@@ -302,7 +302,7 @@ def check_control(msg: Message) -> Message:
         raise ProtocolError(f"{what}: not a control message")
     meta = {} if msg.meta is None else msg.meta
     _check_fields(meta, spec, what)
-    if msg.type == MsgType.JOIN and meta["pid"] <= 0:
+    if msg.type == MsgType.JOIN and (isinstance(meta["pid"], bool) or meta["pid"] <= 0):
         raise ProtocolError(f"{what}: field 'pid' must be positive")
     if msg.type == MsgType.INTERFACE:
         for body, n in meta["bodies"].items():

@@ -97,3 +97,61 @@ def test_expected_message_passes():
     msg = expect(decode(encode(_state())), run_id="run1", types=MsgType.STATE, sender="structure",
                  window=7, iteration=2, shapes={"b/position": (3, 3), "b/orientation": (3, 4)})
     assert msg.window == 7
+
+
+# ------------------------------------------------------------------ control-message schema
+from protocol.messages import check_control  # noqa: E402
+
+_ROW = {"window": 0, "time": 0.01, "dt": 0.01, "iterations": 1, "residual": 0.0,
+        "converged": True, "compute_s": 1e-4, "wait_s": 1e-4, "overlap_s": 0.0}
+
+
+def _control(mtype, meta, arrays=None):
+    return decode(encode(Message(mtype, "run1", "mass1", meta=meta, arrays=arrays or {})))
+
+
+@pytest.mark.parametrize("mtype, meta, arrays", [
+    (MsgType.JOIN, {"node": "oscillator", "protocol_version": 1, "pid": 12}, None),
+    (MsgType.INTERFACE, {"bodies": {"b": 3, "c": None}, "outputs": {"x/y": [3, 3]}, "pid": 1},
+     None),
+    (MsgType.REPORT, {"windows": [_ROW, dict(_ROW, window=1, residual=float("inf"))],
+                      "pid": 1}, {"x/y": np.zeros((1, 3))}),     # recorded in one window of two
+    (MsgType.DONE, {"time": 1.0, "pid": 1}, None),
+    (MsgType.ABORT, {"reason": "diverged"}, None),
+    (MsgType.HEARTBEAT, {"window": 3, "iteration": 0, "phase": "waiting", "phase_s": 0.5,
+                         "pid": 1}, None),
+    (MsgType.STOP, None, None),
+])
+def test_well_formed_control_messages_pass(mtype, meta, arrays):
+    check_control(_control(mtype, meta, arrays))
+
+
+@pytest.mark.parametrize("mtype, meta, arrays, words", [
+    (MsgType.REPORT, {"pid": 1}, None, "field 'windows' is missing"),
+    (MsgType.REPORT, {"windows": [], "pid": 1}, None, "field 'windows' is empty"),
+    (MsgType.REPORT, {"windows": [dict(_ROW, time="soon")], "pid": 1}, None,
+     "windows[0]: field 'time' must be int or float, got str"),
+    (MsgType.REPORT, {"windows": [_ROW, dict(_ROW, window=5)], "pid": 1}, None,
+     "windows[1] is window 5, expected 1"),
+    (MsgType.REPORT, {"windows": [_ROW], "pid": 1}, {"x/y": np.zeros((2, 3))},
+     "output 'x/y' has 2 rows for 1 windows"),
+    (MsgType.REPORT, {"windows": [dict(_ROW, compute_s=float("nan"))], "pid": 1}, None,
+     "field 'compute_s' is not finite"),
+    (MsgType.ABORT, {"reason": 42}, None, "field 'reason' must be str, got int"),
+    (MsgType.ABORT, {"reason": "x" * 5000}, None, "5000 characters long"),
+    (MsgType.JOIN, {"node": "fluid", "protocol_version": "1", "pid": 3}, None,
+     "field 'protocol_version' must be int, got str"),
+    (MsgType.JOIN, {"node": "fluid", "protocol_version": 1, "pid": True}, None,
+     "field 'pid' must be positive"),
+    (MsgType.INTERFACE, {"bodies": {"b": 0}, "outputs": {}, "pid": 1}, None,
+     "body 'b' has node count 0"),
+    (MsgType.INTERFACE, {"bodies": {}, "outputs": {"p": [2, "3"]}, "pid": 1}, None,
+     "output 'p' has shape [2, '3']"),
+    (MsgType.HEARTBEAT, {"phase": "dozing"}, None, "phase 'dozing' is not one of"),
+    (MsgType.DONE, {"time": 1.0, "pid": 1}, {"a": np.zeros(2)}, "a DONE carries no arrays"),
+    (MsgType.LOADS, {}, None, "not a control message"),
+])
+def test_control_defects_are_named(mtype, meta, arrays, words):
+    with pytest.raises(ProtocolError) as err:
+        check_control(_control(mtype, meta, arrays))
+    assert words in str(err.value)
