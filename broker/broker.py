@@ -35,11 +35,7 @@ from protocol.messages import (MAX_CONTROL_BYTES, PROTOCOL_VERSION, Message, Msg
 from protocol.runner import signal_cause
 from protocol.session import Keys
 
-from .results import ResultsWriter
-try:  # TEMP until results.py lands
-    from .results import ResultsWriteError
-except ImportError:
-    ResultsWriteError = OSError
+from .results import ResultsWriteError, ResultsWriter
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 BEAT_S = 0.5              # s between the broker's heartbeats

@@ -135,7 +135,7 @@ def _broker(args, argv) -> int:
     from .broker import Broker, RunStopped, install_stop_signals
     from .case import load_case
     from .outdir import OutputFolderError, OutputLock
-    from .broker import ResultsWriteError
+    from .results import ResultsWriteError
 
     install_stop_signals(None)     # a signal before the broker exists: KeyboardInterrupt
     check_run_id(args.run_id)

@@ -311,8 +311,8 @@ class Launcher:
         killed = [n for n, rc in codes.items() if rc < 0 and n not in self.killed_by_launcher]
         if first_failure and first_failure[1] < 0:
             n = first_failure[0]
-            hint = ("; results.h5 holds the windows up to its last flush (open it with "
-                    "h5py.File(path, 'r', swmr=True))" if n == "broker" else "")
+            hint = ("; results.h5 holds the windows up to its last flush" if n == "broker"
+                    else "")
             return (f"{self._describe(n)} (pid {self.procs[n].pid}) was killed by "
                     f"{_signal_name(first_failure[1])}{hint}")
         status = self.out / "status.json"

@@ -117,7 +117,8 @@ def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
         assert t1.size > 50 and np.all(np.diff(t1) > 0)
         assert np.array_equal(w1, np.arange(w1.size))
         if victim == "broker":
-            assert status == "running"      # it never got to write its verdict
+            # it never got to write its verdict: the launcher recorded it afterwards
+            assert status.startswith("failed: the broker") and "SIGKILL" in status, status
         else:
             assert status.startswith("failed:") and victim in status, status
 

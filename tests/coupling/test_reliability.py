@@ -426,7 +426,8 @@ def test_malformed_and_oversized_control_messages_are_dropped_and_the_run_goes_o
     try:
         out = tmp_path
         _wait_for("the first windows", lambda: _windows(out) > 20, broker)
-        s = open_session(session_config("peer", connect=[ep], listen=[], credentials=creds))
+        # a client: the router carries its traffic to every participant
+        s = open_session(session_config("client", connect=[ep], credentials=creds))
         keys = Keys("insider")
         rss0 = _rss_kib(broker.pid)
         to_all = s.declare_publisher(keys.broadcast)
