@@ -53,6 +53,7 @@ HEARTBEAT_S = 1.0      # s between this participant's heartbeats to the broker
 # waits before its next window instead of computing windows nobody records (a frozen or
 # overloaded broker), and gives up after the watchdog's stall timeout.
 BROKER_SILENCE_S = 3.0
+PEER_GONE_GRACE_S = 1.0   # s to wait for the broker's ABORT after a peer's token went
 STARTUP_STALL_S = 300.0  # the watchdog's limit until the broker sends the run's own
 MAX_WARNINGS = 20        # dropped-message warnings printed before they are only counted
 
@@ -242,9 +243,16 @@ class Participant:
             if who == "broker" and not self._finished:
                 self._set_abort("the broker disappeared")
             return
-        if who == "broker" or who == getattr(self, "peer", None):
-            what = "the broker" if who == "broker" else f"participant {who!r}"
-            self._set_abort(f"{what} disappeared (its process died or lost its connection)")
+        if who == "broker":
+            self._set_abort("the broker disappeared (its process died or lost its connection)")
+        elif who == getattr(self, "peer", None):
+            # A peer that failed sends its reason to the broker just before it leaves; the
+            # broker's ABORT with it may arrive after the peer's token goes (another route).
+            # Wait for it a moment, so the recorded cause is the real one.
+            timer = threading.Timer(PEER_GONE_GRACE_S, self._set_abort, (
+                f"participant {who!r} disappeared (its process died or lost its connection)",))
+            timer.daemon = True
+            timer.start()
 
     def _set_abort(self, reason: str) -> None:
         """Record why the run must stop and wake the solver's thread if it waits for data
