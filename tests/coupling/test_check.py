@@ -169,6 +169,7 @@ def test_classes_that_are_no_backends_are_refused():
                  case=ELASTICA)
 
 
+@pytest.mark.slow
 def test_the_installed_cosim_script_finds_backends_in_the_working_directory(tmp_path):
     """Console scripts put their bin folder, not the working directory, on sys.path: the
     documented python:examples.user_backend:SpringChain resolves from the repository root
@@ -223,6 +224,7 @@ def test_windows_and_end_times_the_nodes_cannot_divide_by_are_refused():
         load_case(OSCILLATOR, sets, report=None)
 
 
+@pytest.mark.slow
 def test_the_window_bound_is_what_the_oscillator_can_run(out):
     # the smallest window the bounds allow over the shortest end time: it runs, and the
     # 1e-300 s window that died in the run with a ZeroDivisionError is refused before it
@@ -319,6 +321,7 @@ def _address_space(limit):
     return apply
 
 
+@pytest.mark.slow
 def test_a_fluid_larger_than_the_machine_is_refused_without_allocating_it():
     # 8e13 particles; under a 2 GiB address-space limit, so building any of them would fail
     t = time.perf_counter()
@@ -334,6 +337,7 @@ def test_a_fluid_larger_than_the_machine_is_refused_without_allocating_it():
             "the case makes more than 1e308 particles", "needing more than 1e308 bytes")
 
 
+@pytest.mark.slow
 def test_the_memory_refusal_can_be_turned_off_for_a_fluid_on_another_host():
     # COSIM_MEMORY_CHECK=off (a fluid on a larger host) passes and still prints the estimate
     # (dp = 1 mm: 400 x 670 x 300 fluid particles, about 47 GiB); the solver's limit of 2^31

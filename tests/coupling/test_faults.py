@@ -88,7 +88,8 @@ def _signal_mid_run(out: Path, pick_and_send) -> tuple[subprocess.Popen, str, fl
     return launcher, stderr, elapsed, kids
 
 
-@pytest.mark.parametrize("victim", ["broker", "mass1", "mass2"])
+@pytest.mark.parametrize("victim", [pytest.param("broker", marks=pytest.mark.slow),
+                                    pytest.param("mass1", marks=pytest.mark.slow), "mass2"])
 def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
     out = tmp_path / "run"
 
@@ -123,6 +124,7 @@ def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
             assert status.startswith("failed:") and victim in status, status
 
 
+@pytest.mark.slow
 def test_a_participant_that_never_joins_times_out_with_its_name(tmp_path):
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -194,10 +196,12 @@ class RogueFirst:
 
 
 @pytest.mark.parametrize("defect, words", [
-    ("version", "protocol version 2 not supported"),
-    ("shape", "'mass2/force' has shape (2, 3), expected (1, 3)"),
+    pytest.param("version", "protocol version 2 not supported", marks=pytest.mark.slow),
+    pytest.param("shape", "'mass2/force' has shape (2, 3), expected (1, 3)",
+                 marks=pytest.mark.slow),
     ("window", "expected window 0"),
-    ("nan", "'mass2/force' holds a non-finite value at index (0, 1)"),
+    pytest.param("nan", "'mass2/force' holds a non-finite value at index (0, 1)",
+                 marks=pytest.mark.slow),
 ])
 def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
     with RogueFirst(tmp_path) as rogue:
@@ -222,6 +226,7 @@ def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
         assert "rejected a message" in read_status(f)
 
 
+@pytest.mark.slow
 def test_two_runs_at_once_do_not_cross_talk(tmp_path):
     # Different initial displacements: a run fed the other's data would not match its own
     # monolithic reference.
@@ -247,6 +252,7 @@ def test_two_runs_at_once_do_not_cross_talk(tmp_path):
     assert len(ids) == 2
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
     out = tmp_path / "run"
 
@@ -264,6 +270,7 @@ def test_ctrl_c_stops_every_process_and_leaves_a_readable_file(tmp_path):
         assert f["coupling/mass1/window"].shape[0] > 50
 
 
+@pytest.mark.slow
 def test_incompatible_interfaces_are_refused_before_the_first_window(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out", str(tmp_path),
@@ -273,6 +280,7 @@ def test_incompatible_interfaces_are_refused_before_the_first_window(tmp_path):
     assert "interfaces do not match" in last and "'other'" in last and "'mass2'" in last, last
 
 
+@pytest.mark.slow
 def test_run_through_an_external_router(tmp_path):
     """network.router: the broker and both participants join a router they do not own."""
     import zenoh
@@ -289,6 +297,7 @@ def test_run_through_an_external_router(tmp_path):
 
 
 
+@pytest.mark.slow
 def test_a_second_process_under_a_taken_name_is_refused_and_the_run_goes_on(tmp_path):
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -325,6 +334,7 @@ def test_a_participant_that_stops_early_is_named(tmp_path):
     assert "mass1 finalized at t = 0 s, before the end time 1 s" in err
 
 
+@pytest.mark.slow
 def test_sigterm_to_the_launcher_stops_every_child(tmp_path):
     out = tmp_path / "run"
 
@@ -337,6 +347,7 @@ def test_sigterm_to_the_launcher_stops_every_child(tmp_path):
     assert not any(Path(f"/proc/{pid}").exists() for pid in kids)
 
 
+@pytest.mark.slow
 def test_killing_the_launcher_takes_its_children_along(tmp_path):
     out = tmp_path / "run"
 

@@ -13,6 +13,7 @@ WINDOWS = [0.004, 0.002, 0.001, 0.0005]
 
 
 @pytest.mark.parametrize("scheme", ["serial-explicit", "parallel-explicit"])
+@pytest.mark.slow
 def test_explicit_schemes_exchange_the_data_they_claim(out, scheme):
     # Orders alone cannot tell Gauss-Seidel from Jacobi or spot a window of lag; the
     # hand-written partitioned steps can. Same arithmetic, different order of operations:
@@ -33,6 +34,7 @@ def _orders(errors):
 
 
 @pytest.mark.parametrize("scheme", ["serial-explicit", "parallel-explicit"])
+@pytest.mark.slow
 def test_explicit_schemes_converge_at_first_order(tmp_path, scheme):
     # Explicit coupling holds the partner's data constant over a window (a first-order
     # extrapolation), so the error against the exact solution falls like the window size,
@@ -57,6 +59,7 @@ def test_explicit_schemes_converge_at_first_order(tmp_path, scheme):
 
 
 @pytest.mark.parametrize("acceleration", ["aitken", "iqn-ils"])
+@pytest.mark.slow
 def test_implicit_reaches_the_monolithic_discrete_solution(out, acceleration):
     r = run_oscillator(out, "coupling.scheme=serial-implicit",
                        f"coupling.acceleration={acceleration}", "coupling.relative_tolerance=1e-12",
@@ -73,6 +76,7 @@ def test_implicit_reaches_the_monolithic_discrete_solution(out, acceleration):
     assert r["iterations"].max() < 20
 
 
+@pytest.mark.slow
 def test_iqn_ils_needs_fewer_iterations_than_constant_relaxation(tmp_path):
     its = {}
     for acc in ("constant", "iqn-ils"):
@@ -94,6 +98,7 @@ def test_variable_windows_follow_the_first_participant(out):
     assert np.abs(got - ref).max() / np.abs(ref).max() < 1e-8
 
 
+@pytest.mark.slow
 def test_implicit_trapezoid_conserves_energy_over_ten_periods(tmp_path):
     # The trapezoidal rule conserves the energy of a linear undamped system exactly; at
     # convergence the coupled pair is that scheme, so the energy may drift only by the

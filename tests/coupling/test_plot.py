@@ -43,6 +43,7 @@ def one_line_error(proc, *words) -> None:
         assert w in lines[0], (w, lines[0])
 
 
+@pytest.mark.slow
 def test_plot_a_cantilever_run(tmp_path):
     run = tmp_path / "run"
     proc = cosim("run", ROOT / "cases" / "cantilever_elastica.toml", "--out", run,

@@ -102,6 +102,7 @@ def _assert_consistent(path: Path) -> dict:
 
 
 # ------------------------------------------------------------------ output folders
+@pytest.mark.slow
 def test_a_finished_runs_folder_is_refused_unless_overwrite(tmp_path):
     out = tmp_path / "run"
     first = cosim("run", OSCILLATOR, "--out", out, "--set", "run.end_time=0.1")
@@ -125,6 +126,7 @@ def test_a_finished_runs_folder_is_refused_unless_overwrite(tmp_path):
         assert f.attrs["run_id"] != first_id and read_status(f) == "completed"
 
 
+@pytest.mark.slow
 def test_a_running_runs_folder_is_never_taken_even_with_overwrite(tmp_path):
     out = tmp_path / "run"
     running = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
@@ -151,6 +153,7 @@ def test_a_running_runs_folder_is_never_taken_even_with_overwrite(tmp_path):
         assert read_status(f).startswith("interrupted")
 
 
+@pytest.mark.slow
 def test_a_lock_left_by_a_killed_run_is_recognised_as_stale(tmp_path):
     out = tmp_path / "run"
     running = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
@@ -166,6 +169,7 @@ def test_a_lock_left_by_a_killed_run_is_recognised_as_stale(tmp_path):
 
 
 # ------------------------------------------------------------------ ends at any moment
+@pytest.mark.slow
 def test_a_participant_killed_during_start_up_leaves_a_readable_file(tmp_path):
     out = tmp_path / "run"
     launcher = _launch(out, "--set", "run.end_time=300")
@@ -193,6 +197,7 @@ def test_a_participant_killed_during_start_up_leaves_a_readable_file(tmp_path):
     assert "mass2" in (out / "logs" / "broker.log").read_text()
 
 
+@pytest.mark.slow
 def test_the_broker_killed_mid_run_has_its_file_marked_by_the_launcher(tmp_path):
     out = tmp_path / "run"
     launcher = _launch(out, "--set", "run.end_time=10000", "--set", "output.flush_interval=0.1",
@@ -222,6 +227,7 @@ def _limit_file_size(limit):
 
 
 @pytest.mark.parametrize("limit_kib", [256, 1024])
+@pytest.mark.slow
 def test_a_file_size_limit_stops_the_run_and_keeps_every_complete_row(tmp_path, limit_kib):
     """RLIMIT_FSIZE on the whole run (logs stay far below it; results.h5 reaches it)."""
     out = tmp_path / "run"
@@ -238,6 +244,7 @@ def test_a_file_size_limit_stops_the_run_and_keeps_every_complete_row(tmp_path, 
 
 
 # ------------------------------------------------------------------ watchdog
+@pytest.mark.slow
 def test_a_backend_that_blocks_is_named_by_the_watchdog(tmp_path):
     out = tmp_path / "run"
     launcher = _launch(out, "--set", "run.end_time=100", "--set", "coupling.stall_timeout=3",
@@ -251,6 +258,7 @@ def test_a_backend_that_blocks_is_named_by_the_watchdog(tmp_path):
     assert got["mass1"] == 30 and got["status"].startswith("failed:"), got
 
 
+@pytest.mark.slow
 def test_a_frozen_broker_stops_the_participants(tmp_path):
     out = tmp_path / "run"
     launcher = _launch(out, "--set", "run.end_time=10000", "--set", "coupling.stall_timeout=4",
@@ -272,6 +280,7 @@ def test_a_frozen_broker_stops_the_participants(tmp_path):
 
 
 # ------------------------------------------------------------------ causes
+@pytest.mark.slow
 def test_a_killed_launcher_is_recorded_as_such(tmp_path):
     out = tmp_path / "run"
     launcher = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
@@ -286,6 +295,7 @@ def test_a_killed_launcher_is_recorded_as_such(tmp_path):
     assert "user" not in status
 
 
+@pytest.mark.slow
 def test_participants_wait_for_a_router_that_comes_up_late(tmp_path):
     """A broker that starts 12 s after its participants (more than the 10 s Zenoh timeout
     they used to give up after): they keep retrying for their join timeout."""
@@ -339,6 +349,7 @@ def _listening_ports(pid: int) -> set[int]:
     return ports
 
 
+@pytest.mark.slow
 def test_a_process_without_the_runs_credentials_can_neither_publish_nor_read(tmp_path):
     import zenoh
 
@@ -403,6 +414,7 @@ def _rss_kib(pid: int) -> int:
     return 0
 
 
+@pytest.mark.slow
 def test_malformed_and_oversized_control_messages_are_dropped_and_the_run_goes_on(tmp_path):
     """An insider (a process given the run's credentials) that sends garbage: random bytes
     to everyone, a REPORT without its windows, a message over the size bound and a flood of

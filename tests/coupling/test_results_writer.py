@@ -320,6 +320,7 @@ def test_a_kill_inside_a_flush_is_trimmed_to_the_last_complete_flush(tmp_path):
 
 
 # ------------------------------------------------------------------ mark_ended refuses
+@pytest.mark.slow
 def test_mark_ended_refuses_a_file_it_cannot_read_and_leaves_it_as_it_was(tmp_path):
     other = tmp_path / "notes.txt"
     other.write_text("not HDF5")

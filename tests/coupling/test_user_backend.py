@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from broker.case import load_case
 from broker.results import open_results
@@ -29,6 +30,7 @@ def _tip_error(tmp_path, substeps):
     return np.abs(z - exact).max()
 
 
+@pytest.mark.slow
 def test_user_backend_matches_its_closed_form(tmp_path):
     # Symplectic Euler is first order: its displacement error is about (F/k) w h / 2
     # (5e-5 m at h = 0.5 ms) and halves with h. Both are checked, with 20 % slack on the
