@@ -206,7 +206,33 @@ def session_config(mode: str, *, listen: list[str] | None = None,
     if credentials is not None:
         credentials.apply(conf, f"{Keys(run_id).root}/**" if run_id and mode == "router"
                           else None)
+    tls = tls_files()
+    if tls:
+        # Mutual TLS on tls/ endpoints: every link is encrypted and both ends show a
+        # certificate signed by the run's CA (the usrpwd login still applies inside).
+        ca, cert, key = tls
+        for k, v in {"root_ca_certificate": ca, "listen_certificate": cert,
+                     "listen_private_key": key, "connect_certificate": cert,
+                     "connect_private_key": key, "enable_mtls": True}.items():
+            conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
     return conf
+
+
+TLS_ENV = ("COSIM_TLS_ROOT_CA", "COSIM_TLS_CERTIFICATE", "COSIM_TLS_PRIVATE_KEY")
+
+
+def tls_files() -> tuple[str, str, str] | None:
+    """The CA, certificate and key files named by COSIM_TLS_ROOT_CA, COSIM_TLS_CERTIFICATE
+    and COSIM_TLS_PRIVATE_KEY (PEM), for runs across hosts over tls/HOST:PORT endpoints."""
+    given = [os.environ.get(k, "") for k in TLS_ENV]
+    if not any(given):
+        return None
+    for k, v in zip(TLS_ENV, given):
+        if not v:
+            raise CaseError(f"{k} is not set: TLS needs all of {', '.join(TLS_ENV)}")
+        if not os.path.isfile(v):
+            raise CaseError(f"{k} = {v!r}: no such file (expected a PEM file)")
+    return given[0], given[1], given[2]
 
 
 def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:

@@ -475,3 +475,47 @@ def test_malformed_and_oversized_control_messages_are_dropped_and_the_run_goes_o
     assert peak - rss0 < 200 * 1024, (rss0, peak)
     with h5py.File(tmp_path / "results.h5", "r") as f:
         assert read_status(f) == "interrupted: interrupted by the user (Ctrl-C)"
+
+
+def _make_certificates(folder: Path) -> dict[str, str]:
+    """A CA and one certificate signed by it for 127.0.0.1 (EC P-256: quick to make)."""
+    def ossl(*args):
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True)
+    ossl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+         "-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=cosim-test-ca")
+    ossl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout",
+         "run.key", "-out", "run.csr", "-subj", "/CN=cosim-run")
+    (folder / "run.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n"
+                                    "extendedKeyUsage=serverAuth,clientAuth\n")
+    ossl("x509", "-req", "-in", "run.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+         "-CAcreateserial", "-out", "run.pem", "-days", "2", "-extfile", "run.ext")
+    ossl("pkcs8", "-topk8", "-nocrypt", "-in", "run.key", "-out", "run.pk8")
+    return {"COSIM_TLS_ROOT_CA": str(folder / "ca.pem"),
+            "COSIM_TLS_CERTIFICATE": str(folder / "run.pem"),
+            "COSIM_TLS_PRIVATE_KEY": str(folder / "run.pk8")}
+
+
+@pytest.mark.skipif(not __import__("shutil").which("openssl"), reason="openssl not installed")
+def test_a_run_across_hosts_over_mutual_tls_with_credentials(tmp_path):
+    """What docs/reliability.md tells users to do between hosts, on loopback: TLS endpoints,
+    certificates from one CA in every process, and the run's credentials."""
+    from protocol.session import Credentials, free_tcp_port
+    certs = tmp_path / "certs"
+    certs.mkdir()
+    env = dict(os.environ, **_make_certificates(certs),
+               COSIM_CREDENTIALS=Credentials.generate("tls").to_env())
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    common = ["--run-id", "tls"]
+    broker = subprocess.Popen(
+        [sys.executable, "-m", "broker.cli", "broker", str(OSCILLATOR), "--out",
+         str(tmp_path / "run"), *common, "--listen", ep, "--set", "run.end_time=0.3"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    nodes = [subprocess.Popen([sys.executable, "-m", "broker.cli", kind, "--name", name, *common,
+                               "--connect", ep, "--listen", "tls/127.0.0.1:0"], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for kind, name in (("oscillator", "mass1"), ("structure", "mass2"))]
+    for p in (broker, *nodes):
+        err = _finish(p)
+        assert p.returncode == 0, err
+    with h5py.File(tmp_path / "run" / "results.h5", "r") as f:
+        assert read_status(f) == "completed" and f["coupling/mass1/window"].shape[0] == 30
