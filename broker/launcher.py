@@ -249,7 +249,15 @@ class Launcher:
         status = f"{state}: {cause}"
         try:
             if path.exists():
-                mark_ended(path, status)
+                # a reader watching the file live (h5py, cosim plot) can hold it for a moment
+                for attempt in range(10):
+                    try:
+                        mark_ended(path, status)
+                        break
+                    except OSError:
+                        if attempt == 9:
+                            raise
+                        time.sleep(0.3)
             else:   # it died before it created the file
                 ResultsWriter(path, run_id=self.run_id, case=self.case,
                               case_source=_read_text(self.case_path),
