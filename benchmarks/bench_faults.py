@@ -63,6 +63,13 @@ def watch_until_exit(out: Path, proc: subprocess.Popen) -> tuple[float, float, s
 
 
 def kept(out: Path) -> str:
+    from broker.results import open_results, read_status
+    try:
+        with open_results(out / "results.h5") as f:
+            if "coupling" not in f:     # ended before the first window
+                return f"no windows (start-up); status `{read_status(f)[:90]}`"
+    except Exception as e:  # noqa: BLE001
+        return f"UNREADABLE: {type(e).__name__}: {e}"
     try:
         got = _assert_consistent(out / "results.h5")
         return f"{got['mass1']} windows, consistent; status `{got['status'][:90]}`"

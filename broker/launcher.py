@@ -32,7 +32,10 @@ from protocol.session import CREDENTIALS_ENV, Credentials, free_tcp_port
 from .outdir import LOCK_FD_ENV, OutputFolderError, OutputLock
 
 GRACE_S = 5.0
-BROKER_GRACE_S = 1.0   # after another child died: time for the broker to notice by itself
+# After a child died or failed: time for the others to stop by themselves (they are told
+# through Zenoh within about a second); then they are asked (SIGTERM, with the cause in the
+# stop-request file), and killed at GRACE_S.
+ASK_AFTER_S = 2.0
 STOP_REQUEST = ".stop-request"
 
 
@@ -214,18 +217,15 @@ class Launcher:
                 break
             if failure_at is not None:
                 waited = time.monotonic() - failure_at
-                broker = self.procs["broker"]
-                if not asked_broker and waited > BROKER_GRACE_S and broker.poll() is None:
-                    # The broker did not stop by itself (e.g. a participant died before it
-                    # joined): ask it to, with the cause, so it closes results.h5 itself.
+                if not asked_broker and waited > ASK_AFTER_S:
+                    # Someone did not stop by itself (the broker, if a participant died
+                    # before it joined; a participant blocked in its solver): ask, with the
+                    # cause, so the broker closes results.h5 itself.
                     asked_broker = True
                     self._request_stop("failed", self._cause(
                         {n: (rc if rc is not None else 0) for n, rc in codes.items()},
                         first_failure, final=False))
-                    try:
-                        os.killpg(broker.pid, signal.SIGTERM)
-                    except ProcessLookupError:
-                        pass
+                    self._stop_all(signal.SIGTERM)
                 if waited > GRACE_S:
                     self.killed_by_launcher |= {n for n, rc in codes.items() if rc is None}
                     self._stop_all(signal.SIGKILL)

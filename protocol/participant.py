@@ -182,6 +182,10 @@ class Participant:
         # Control traffic must never be dropped (Zenoh's default under congestion).
         self._to_broker = s.declare_publisher(self.keys.to_broker, express=True,
                                               congestion_control=zenoh.CongestionControl.BLOCK)
+        # Heartbeats may be lost, and must never block: a frozen broker stops reading, and
+        # a blocked heartbeat thread could not notice that the broker went silent.
+        self._beats = s.declare_publisher(self.keys.to_broker, express=True,
+                                          congestion_control=zenoh.CongestionControl.DROP)
         self._to_peer = None
         self._out: dict[str, dict[str, np.ndarray]] = {}
         self._records: dict[str, np.ndarray] = {}
@@ -298,21 +302,23 @@ class Participant:
         if self._session is None or self._finished:
             return
         now = time.monotonic()
-        meta = {"window": getattr(self, "window", 0), "iteration": getattr(self, "iteration", 0),
-                "phase": self._phase, "phase_s": round(now - self._phase_since, 3)}
-        try:
-            self._send(self._to_broker, self._control(MsgType.HEARTBEAT, meta))
-        except Exception:  # noqa: BLE001 - the session may be closing
-            return
-        if self._pending_windows and time.monotonic() - self._last_report > HEARTBEAT_S:
-            # windows completed just before a long wait (a stalled peer) still get recorded
-            self._send_reports()
         silent = now - self._broker_beat
         if self._started and silent > self._stall_timeout:
             self._set_abort(f"the broker made no progress for {silent:.0f} s (no heartbeat; "
                             f"frozen or overloaded) while {self.name} was in window "
                             f"{getattr(self, 'window', 0)}; the watchdog's limit is "
                             f"{self._stall_timeout:g} s (coupling.stall_timeout)")
+            return
+        meta = {"window": getattr(self, "window", 0), "iteration": getattr(self, "iteration", 0),
+                "phase": self._phase, "phase_s": round(now - self._phase_since, 3)}
+        try:
+            self._send(self._beats, self._control(MsgType.HEARTBEAT, meta))
+        except Exception:  # noqa: BLE001 - the session may be closing
+            return
+        if self._pending_windows and silent < BROKER_SILENCE_S and \
+                time.monotonic() - self._last_report > HEARTBEAT_S:
+            # windows completed just before a long wait (a stalled peer) still get recorded
+            self._send_reports()
 
     def _wait_for_broker(self) -> None:
         """Before a window: do not run ahead of a broker that has stopped listening (what is
@@ -686,9 +692,12 @@ class Participant:
         recorded as "disappeared" instead of the reason."""
         self._finished = True
         msg = self._control(MsgType.ABORT, {"reason": reason[:4000]})
+        # A silent broker may not read: nothing that could block is sent to it then.
+        listening = time.monotonic() - self._broker_beat < BROKER_SILENCE_S
         try:
-            self._send_reports()
-            self._send(self._to_broker, msg)   # the broker tells everyone else
+            if listening:
+                self._send_reports()
+            self._send(self._to_broker if listening else self._beats, msg)  # broker tells all
             if "broker" in self._members:
                 self._broker_acked.wait(ack_timeout)
             else:
