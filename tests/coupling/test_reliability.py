@@ -23,6 +23,7 @@ import pytest
 from broker.results import open_results, read_status
 
 from .conftest import OSCILLATOR, ROOT, cosim
+from .test_faults import _children
 
 # Generous limits for waits that end on events: a loaded 2-core machine can be 10x slower.
 WAIT_S = 120.0
@@ -36,21 +37,6 @@ def _launch(out: Path, *args: str, preexec_fn=None) -> subprocess.Popen:
         [sys.executable, "-m", "broker.cli", "run", str(OSCILLATOR), "--out", str(out), *args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=preexec_fn)
-
-
-def _children(ppid: int) -> dict[int, str]:
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == ppid:
-            out[int(d.name)] = cmd
-    return out
 
 
 def _windows(out: Path) -> int:
@@ -79,6 +65,15 @@ def _finish(proc: subprocess.Popen, timeout=WAIT_S) -> str:
         if proc.poll() is None:
             proc.kill()
     return err
+
+
+def _goes_on_then_ctrl_c(out: Path, launcher: subprocess.Popen) -> None:
+    """The run keeps completing windows; then Ctrl-C ends it (status 130 asserted)."""
+    n = _windows(out)
+    _wait_for("more windows", lambda: _windows(out) > n + 20, launcher)
+    launcher.send_signal(signal.SIGINT)
+    _finish(launcher)
+    assert launcher.returncode == 130
 
 
 def _assert_consistent(path: Path) -> dict:
@@ -139,15 +134,10 @@ def test_a_running_runs_folder_is_never_taken_even_with_overwrite(tmp_path):
         line = intruder.stderr.strip().splitlines()[-1]
         assert f"the output folder {str(out)!r} is in use by run {first_id!r}" in line, line
         assert f"pid {running.pid}" in line, line
-        # the first run goes on writing its own file
-        n = _windows(out)
-        _wait_for("more windows", lambda: _windows(out) > n + 20, running)
-        running.send_signal(signal.SIGINT)
-        _finish(running)
+        _goes_on_then_ctrl_c(out, running)    # the first run goes on writing its own file
     finally:
         if running.poll() is None:
             running.kill()
-    assert running.returncode == 130
     with h5py.File(out / "results.h5", "r") as f:
         assert f.attrs["run_id"] == first_id
         assert read_status(f).startswith("interrupted")
@@ -395,14 +385,10 @@ def test_a_process_without_the_runs_credentials_can_neither_publish_nor_read(tmp
                 sub.undeclare()
                 beats.undeclare()
                 rogue.close()
-        n = _windows(out)
-        _wait_for("more windows", lambda: _windows(out) > n + 20, launcher)
-        launcher.send_signal(signal.SIGINT)
-        _finish(launcher)
+        _goes_on_then_ctrl_c(out, launcher)
     finally:
         if launcher.poll() is None:
             launcher.kill()
-    assert launcher.returncode == 130
     with h5py.File(out / "results.h5", "r") as f:
         assert read_status(f) == "interrupted: interrupted by the user (Ctrl-C)"
 
