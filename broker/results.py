@@ -269,6 +269,11 @@ class ResultsWriter:
         try:
             fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
             fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+            # No HDF5 file lock for the writer: a reader that opened the complete file just
+            # written (a user watching the run, `cosim plot`) holds a shared lock, and the
+            # exclusive one failed with EAGAIN and stopped the run (seen in bench_faults).
+            # One writer per file is the output folder's lock's job (broker.outdir).
+            fapl.set_file_locking(False, True)
             # Straight into SWMR writing: the file is never marked "open for write" without
             # being marked SWMR too, the state a SWMR reader refuses.
             fid = h5py.h5f.open(os.fsencode(self.path),

@@ -416,7 +416,10 @@ def test_a_reader_sees_the_flushed_rows_while_the_run_goes_on(tmp_path):
     for i in range(5):
         w.windows("beam", [{"window": i, "time": 0.1 * (i + 1)}],
                   {"bodies/beam/force": np.full((1, 3), float(i))}, 0.0)
-    with h5py.File(path, "r", swmr=True) as f:
+    # In the writer's own process HDF5 shares one file object, whose locking setting the
+    # reader must match (the writer does not lock: see declare); readers in other processes,
+    # the real ones, need nothing (test_a_reader_holding_the_file_open_does_not_stop_declare).
+    with h5py.File(path, "r", swmr=True, locking=False) as f:
         assert f["coupling/beam/window"][:].tolist() == [0, 1, 2, 3, 4]
         assert f["bodies/beam/force"][:, 0].tolist() == [0, 1, 2, 3, 4]
     w.close("completed")
@@ -514,3 +517,24 @@ def test_a_keyboard_interrupt_inside_a_flush_loses_no_row(tmp_path):
         assert f["coupling/beam/window"][:].tolist() == [0, 1, 2]
         assert f["bodies/beam/force"][:, 0].tolist() == [0, 1, 2]
         assert read_status(f) == "interrupted"
+
+
+def test_a_reader_holding_the_file_open_does_not_stop_declare(tmp_path):
+    """A user's reader (another process) that opened the file between its creation and
+    declare() holds HDF5's shared lock on it; declare() once failed with EAGAIN then."""
+    path = tmp_path / "results.h5"
+    w = _writer(path, flush_interval=0.0)
+    reader = subprocess.Popen(
+        [sys.executable, "-c", "import sys, h5py; f = h5py.File(sys.argv[1], 'r'); "
+         "print('open', flush=True); sys.stdin.read()", str(path)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "open"
+        w.declare({"beam": {"bodies/beam/force": (3,)}})
+        w.windows("beam", [{"window": 0, "time": 0.1}], {"bodies/beam/force": np.ones((1, 3))},
+                  0.0)
+        w.close("completed")
+    finally:
+        reader.communicate("")
+    with h5py.File(path, "r") as f:
+        assert f["coupling/beam/window"][:].tolist() == [0] and read_status(f) == "completed"
