@@ -93,8 +93,8 @@ COUPLING = Table({
     "stall_timeout": optional(float, 0.0, "watchdog: a participant (or the broker) that "
                               "completes no window for this long stops the run, naming it and "
                               "its window; 0 chooses it from the run's own window times "
-                              "(120 s until the first window is done, then the larger of 30 s "
-                              "and 20 x the slowest window so far)", unit="s",
+                              "(300 s until the first window is done, then the larger of 30 s "
+                              "and 20 x the slowest window after the first)", unit="s",
                               check=non_negative, expect="zero or positive"),
 })
 
