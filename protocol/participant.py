@@ -52,7 +52,7 @@ HEARTBEAT_S = 1.0      # s between this participant's heartbeats to the broker
 # The broker beats every 0.5 s. A participant that has heard nothing from it for this long
 # waits before its next window instead of computing windows nobody records (a frozen or
 # overloaded broker), and gives up after the watchdog's stall timeout.
-BROKER_SILENCE_S = 3.0
+BROKER_SILENCE_S = 1.5
 PEER_GONE_GRACE_S = 1.0   # s to wait for the broker's ABORT after a peer's token went
 STARTUP_STALL_S = 300.0  # the watchdog's limit until the broker sends the run's own
 MAX_WARNINGS = 20        # dropped-message warnings printed before they are only counted
@@ -698,7 +698,7 @@ class Participant:
             if listening:
                 self._send_reports()
             self._send(self._to_broker if listening else self._beats, msg)  # broker tells all
-            if "broker" in self._members:
+            if "broker" in self._members and listening:
                 self._broker_acked.wait(ack_timeout)
             else:
                 time.sleep(0.05)  # let Zenoh flush before the session closes
@@ -709,6 +709,11 @@ class Participant:
     def close(self) -> None:
         self._heartbeat.stop()
         if self._session is None:
+            return
+        if self._started and time.monotonic() - self._broker_beat > BROKER_SILENCE_S:
+            # Closing links to a broker that does not read (frozen) blocks until Zenoh's
+            # lease runs out (10 s, measured); the process is ending: leave them to the OS.
+            self._session = None
             return
         try:
             self._token.undeclare()
