@@ -706,14 +706,22 @@ class Participant:
             pass
         self.close()
 
+    @property
+    def must_exit_now(self) -> bool:
+        """The session was left open to a frozen broker: the process should end with
+        os._exit, since the interpreter's clean-up would try to close it again."""
+        return getattr(self, "_abandoned", None) is not None
+
     def close(self) -> None:
         self._heartbeat.stop()
         if self._session is None:
             return
         if self._started and time.monotonic() - self._broker_beat > BROKER_SILENCE_S:
             # Closing links to a broker that does not read (frozen) blocks until Zenoh's
-            # lease runs out (10 s, measured); the process is ending: leave them to the OS.
-            self._session = None
+            # close times out (10 s, and a panic when the session is dropped, measured):
+            # keep the session referenced and let the process end without closing it
+            # (`must_exit_now`; protocol.runner ends the process with os._exit).
+            self._abandoned, self._session = self._session, None
             return
         try:
             self._token.undeclare()
@@ -850,7 +858,11 @@ class Participant:
                 "wait_s": wait, "overlap_s": overlap})
             for path, a in self._records.items():
                 self._pending_records.setdefault(path, []).append(a)
-        if time.monotonic() - self._last_report >= self.report_interval:
+        now = time.monotonic()
+        if now - self._last_report >= self.report_interval and \
+                now - self._broker_beat < BROKER_SILENCE_S:
+            # (a broker gone silent may not read: a blocking send would hold this thread;
+            # the heartbeat sends what waits once it listens again)
             self._send_reports()
 
     def _send_reports(self) -> None:

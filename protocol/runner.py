@@ -75,6 +75,15 @@ _ME = ["this participant"]
 
 
 def node_main(kind: str, solve, args: argparse.Namespace) -> int:
+    rc, p = _node_main(kind, solve, args)
+    if p is not None and p.must_exit_now:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+def _node_main(kind: str, solve, args: argparse.Namespace):
     _ME[0] = args.name
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGHUP, _on_sigterm)
@@ -86,18 +95,18 @@ def node_main(kind: str, solve, args: argparse.Namespace) -> int:
         section = p.join()
         solve(p, section)
         p.finalize()
-        return 0
+        return (0, p)
     except (KeyboardInterrupt, Interrupted) as e:
         cause = str(e) if isinstance(e, Interrupted) else f"{args.name} was interrupted (Ctrl-C)"
         if p is not None:
             p.abort(cause, ack_timeout=0.5)
         print(f"cosim: {args.name}: stopped: {cause}", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+        return (EXIT_INTERRUPTED, p)
     except JoinRefused as e:   # nothing to stop: this process never took part
         print(f"cosim: error: {e}", file=sys.stderr, flush=True)
         if p is not None:
             p.close()
-        return EXIT_FAILURE
+        return (EXIT_FAILURE, p)
     except (CaseError, CouplingError, ConnectionError, ValueError, RuntimeError, KeyError) as e:
         # Solver errors are known by class name so this module imports no solver.
         known = isinstance(e, (CaseError, CouplingError, ConnectionError)) or \
@@ -108,11 +117,11 @@ def node_main(kind: str, solve, args: argparse.Namespace) -> int:
         if p is not None:
             p.abort(message)
         print(f"cosim: error: {message}", file=sys.stderr, flush=True)
-        return EXIT_FAILURE
+        return (EXIT_FAILURE, p)
     except Exception as e:  # noqa: BLE001 - any crash must still stop the others
         traceback.print_exc()
         message = f"{args.name} crashed: {type(e).__name__}: {e}"
         if p is not None:
             p.abort(message)
         print(f"cosim: error: {message}", file=sys.stderr, flush=True)
-        return EXIT_FAILURE
+        return (EXIT_FAILURE, p)
