@@ -67,6 +67,13 @@ def _finish(proc: subprocess.Popen, timeout=WAIT_S) -> str:
     return err
 
 
+def _run_id_once_going(out: Path, launcher: subprocess.Popen) -> str:
+    """Wait for the run's first windows; its run id, as its results file holds it."""
+    _wait_for("the first windows", lambda: _windows(out) > 20, launcher)
+    with h5py.File(out / "results.h5", "r", swmr=True) as f:
+        return f.attrs["run_id"]
+
+
 def _goes_on_then_ctrl_c(out: Path, launcher: subprocess.Popen) -> None:
     """The run keeps completing windows; then Ctrl-C ends it (status 130 asserted)."""
     n = _windows(out)
@@ -126,9 +133,7 @@ def test_a_running_runs_folder_is_never_taken_even_with_overwrite(tmp_path):
     out = tmp_path / "run"
     running = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
     try:
-        _wait_for("the first windows", lambda: _windows(out) > 20, running)
-        with h5py.File(out / "results.h5", "r", swmr=True) as f:
-            first_id = f.attrs["run_id"]
+        first_id = _run_id_once_going(out, running)
         intruder = cosim("run", OSCILLATOR, "--out", out, "--overwrite")
         assert intruder.returncode == 2
         line = intruder.stderr.strip().splitlines()[-1]
@@ -348,9 +353,7 @@ def test_a_process_without_the_runs_credentials_can_neither_publish_nor_read(tmp
     out = tmp_path / "run"
     launcher = _launch(out, "--set", "run.end_time=10000", *EXPLICIT)
     try:
-        _wait_for("the first windows", lambda: _windows(out) > 20, launcher)
-        with h5py.File(out / "results.h5", "r", swmr=True) as f:
-            run_id = f.attrs["run_id"]
+        run_id = _run_id_once_going(out, launcher)
         kids = _children(launcher.pid)
         router = next(c for c in kids.values() if "broker.cli broker" in c)
         router_port = int(router.split("--listen tcp/127.0.0.1:")[1].split()[0])
