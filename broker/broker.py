@@ -436,8 +436,8 @@ class Broker:
                 m.beat, m.beat_at = msg.meta, time.monotonic()
             return
         if not m.joined or pid != m.info.get("pid"):
-            print(f"cosim: warning: ignored {msg.type.name} from a process (pid {pid}) that is "
-                  f"not the joined {m.name!r}", file=sys.stderr, flush=True)
+            self._warn(f"ignored {msg.type.name} from a process (pid {pid}) that is not the "
+                       f"joined {m.name!r}", "stranger")
             return
         if msg.type == MsgType.INTERFACE:
             if not self.start_sent:

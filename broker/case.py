@@ -150,8 +150,9 @@ def apply_overrides(case: dict, overrides: list[str]) -> dict:
     return case
 
 
-def validate_case(raw: dict, origin: str) -> dict:
-    """Validate the whole case; return it with defaults filled in."""
+def validate_case(raw: dict, origin: str, report=None) -> dict:
+    """Validate the whole case; return it with defaults filled in. `report(line)`, if
+    given, receives the resource estimates (check_resources)."""
     spec = Table({k: required(v) if k in ("run", "coupling") else optional(v, {})
                   for k, v in FIXED.items()},
                  open_keys=lambda key, value, where: value)
@@ -176,7 +177,9 @@ def validate_case(raw: dict, origin: str) -> dict:
         raise CaseError(f"{origin}: coupling.window must be positive for the parallel-explicit "
                         f"scheme (both participants advance at once, so neither can propose it)")
     check_times(case, origin)
-    check_resources(case, origin)
+    for line in check_resources(case, origin):
+        if report is not None:
+            report(line)
     if not case["run"]["name"]:
         case["run"]["name"] = Path(origin).stem
     return case
@@ -205,11 +208,7 @@ def load_case(path: str | Path, overrides: list[str] | None = None,
         raise CaseError(f"case file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{path}: not valid TOML: {e}") from None
-    case = validate_case(apply_overrides(raw, overrides or []), str(path))
-    if report is not None:
-        for line in check_resources(case, str(path)):
-            report(line)
-    return case
+    return validate_case(apply_overrides(raw, overrides or []), str(path), report)
 
 
 # ---------------------------------------------------------------- what a run can know early

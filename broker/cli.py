@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "tcp/0.0.0.0:7447 for other hosts); with --router, where the broker "
                          "accepts the participants' direct links (default tcp/127.0.0.1:0)")
     br.add_argument("--router", default=None,
-                       help="connect to an external Zenoh router at this endpoint instead")
+                    help="connect to an external Zenoh router at this endpoint instead")
 
     for node in NODE_PROGRAMS:
         p = sub.add_parser(node, help=f"run the {node} participant alone")
@@ -137,7 +137,7 @@ def _broker(args, argv) -> int:
     from .outdir import OutputFolderError, OutputLock
     from .results import ResultsWriteError
 
-    install_stop_signals(None)     # a signal before the broker exists: KeyboardInterrupt
+    install_stop_signals(None)     # a signal before the broker exists: RunStopped
     check_run_id(args.run_id)
     credentials = Credentials.from_env()
     if args.router:

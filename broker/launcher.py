@@ -201,7 +201,7 @@ class Launcher:
         """Watch the children until all have ended; return (exit code, one-line cause)."""
         first_failure: tuple[str, int] | None = None
         failure_at = None
-        asked_broker = False
+        asked = False
         while True:
             if _StopRequests.count:
                 self._interrupt()
@@ -217,11 +217,11 @@ class Launcher:
                 break
             if failure_at is not None:
                 waited = time.monotonic() - failure_at
-                if not asked_broker and waited > ASK_AFTER_S:
+                if not asked and waited > ASK_AFTER_S:
                     # Someone did not stop by itself (the broker, if a participant died
                     # before it joined; a participant blocked in its solver): ask, with the
                     # cause, so the broker closes results.h5 itself.
-                    asked_broker = True
+                    asked = True
                     self._request_stop("failed", self._cause(
                         {n: (rc if rc is not None else 0) for n, rc in codes.items()},
                         first_failure, final=False))

@@ -181,13 +181,6 @@ def _along(lo: float, hi: float, dp: float) -> float:
     return float(max(1, round(x))) if x < 1e15 else x
 
 
-def _product(xs) -> float:
-    out = 1.0
-    for x in xs:
-        out *= x
-    return out
-
-
 def _classes(sizes: list[tuple], skip) -> float:
     """Points of a lattice whose axes are split into classes (one size per class), summed over
     the class combinations that `skip` does not drop (no subtraction: no inf - inf)."""
@@ -195,7 +188,7 @@ def _classes(sizes: list[tuple], skip) -> float:
     total = 0.0
     for combo in itertools.product(*[range(len(s)) for s in sizes]):
         if not skip(combo):
-            total += _product(s[c] for s, c in zip(sizes, combo))
+            total += math.prod(s[c] for s, c in zip(sizes, combo))
     return total
 
 
@@ -228,7 +221,7 @@ def estimate_particles(section: dict, body_lengths: dict | None = None) -> dict:
         n = [_along(lo[k], b["max"][k], dp) for k in range(d)]
         hi = [lo[k] + n[k] * dp for k in range(d)]          # snapped, as geometry._snap
         if b["kind"] == "tank":
-            lattice = max(lattice, _product(x + 2 * L for x in n))
+            lattice = max(lattice, math.prod(x + 2 * L for x in n))
             open_ = {(axes.index(f[0]), 0 if f[1] == "-" else 2) for f in b["open"]}
             walls += _classes([(L, x, L) for x in n],
                               lambda c: all(i == 1 for i in c)
@@ -237,7 +230,7 @@ def estimate_particles(section: dict, body_lengths: dict | None = None) -> dict:
                    [hi[k] + ((L - 0.5) * dp if (k, 2) not in open_ else -0.5 * dp)
                     for k in range(d)])
         else:
-            lattice = max(lattice, _product(n))
+            lattice = max(lattice, math.prod(n))
             walls += _classes([(min(x, 2 * L), max(0.0, x - 2 * L)) for x in n],
                               lambda c: all(i == 1 for i in c))
             extent([lo[k] + 0.5 * dp for k in range(d)], [hi[k] - 0.5 * dp for k in range(d)])
@@ -247,8 +240,8 @@ def estimate_particles(section: dict, body_lengths: dict | None = None) -> dict:
         lo = f["min"]
         n = [_along(lo[k], f["max"][k], dp) for k in range(d)]
         fill_n.append(n)
-        fluid += _product(n)
-        lattice = max(lattice, _product(n))
+        fluid += math.prod(n)
+        lattice = max(lattice, math.prod(n))
         extent([lo[k] + 0.5 * dp for k in range(d)],
                [lo[k] + (n[k] - 0.5) * dp for k in range(d)])
     bodies = 0.0

@@ -160,6 +160,7 @@ class Participant:
         self._broker_beat = time.monotonic()
         self._stall_timeout = STARTUP_STALL_S
         self._broker_acked = threading.Event()
+        self._abandoned = None   # a session left open to a frozen broker (close)
         # Retrying the connection for the whole join timeout: on a loaded machine the
         # broker's router may come up late.
         self._session = open_session(session_config(
@@ -315,15 +316,20 @@ class Participant:
             self._send(self._beats, self._control(MsgType.HEARTBEAT, meta))
         except Exception:  # noqa: BLE001 - the session may be closing
             return
-        if self._pending_windows and silent < BROKER_SILENCE_S and \
+        if self._pending_windows and self._broker_listening() and \
                 time.monotonic() - self._last_report > HEARTBEAT_S:
             # windows completed just before a long wait (a stalled peer) still get recorded
             self._send_reports()
 
+    def _broker_listening(self) -> bool:
+        """The broker beat within BROKER_SILENCE_S: it reads what is sent to it. A silent
+        (frozen) one may not, and a blocking send to it would hold the sender."""
+        return time.monotonic() - self._broker_beat < BROKER_SILENCE_S
+
     def _wait_for_broker(self) -> None:
         """Before a window: do not run ahead of a broker that has stopped listening (what is
         computed then would never be recorded); go on as soon as it beats again."""
-        while time.monotonic() - self._broker_beat > BROKER_SILENCE_S:
+        while not self._broker_listening():
             self._check_abort()
             time.sleep(_POLL)
 
@@ -692,8 +698,7 @@ class Participant:
         recorded as "disappeared" instead of the reason."""
         self._finished = True
         msg = self._control(MsgType.ABORT, {"reason": reason[:4000]})
-        # A silent broker may not read: nothing that could block is sent to it then.
-        listening = time.monotonic() - self._broker_beat < BROKER_SILENCE_S
+        listening = self._broker_listening()   # else nothing that could block is sent
         try:
             if listening:
                 self._send_reports()
@@ -710,13 +715,13 @@ class Participant:
     def must_exit_now(self) -> bool:
         """The session was left open to a frozen broker: the process should end with
         os._exit, since the interpreter's clean-up would try to close it again."""
-        return getattr(self, "_abandoned", None) is not None
+        return self._abandoned is not None
 
     def close(self) -> None:
         self._heartbeat.stop()
         if self._session is None:
             return
-        if self._started and time.monotonic() - self._broker_beat > BROKER_SILENCE_S:
+        if self._started and not self._broker_listening():
             # Closing links to a broker that does not read (frozen) blocks until Zenoh's
             # close times out (10 s, and a panic when the session is dropped, measured):
             # keep the session referenced and let the process end without closing it
@@ -858,11 +863,8 @@ class Participant:
                 "wait_s": wait, "overlap_s": overlap})
             for path, a in self._records.items():
                 self._pending_records.setdefault(path, []).append(a)
-        now = time.monotonic()
-        if now - self._last_report >= self.report_interval and \
-                now - self._broker_beat < BROKER_SILENCE_S:
-            # (a broker gone silent may not read: a blocking send would hold this thread;
-            # the heartbeat sends what waits once it listens again)
+        if time.monotonic() - self._last_report >= self.report_interval and \
+                self._broker_listening():   # (else the heartbeat sends them later)
             self._send_reports()
 
     def _send_reports(self) -> None:

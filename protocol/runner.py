@@ -67,13 +67,6 @@ def node_arguments(parser: argparse.ArgumentParser, default_name: str) -> None:
                         help="seconds to wait for the broker (default 60)")
 
 
-def _on_sigterm(signum, frame):
-    raise Interrupted(signal_cause(signum, _ME[0])[1])
-
-
-_ME = ["this participant"]
-
-
 def node_main(kind: str, solve, args: argparse.Namespace) -> int:
     rc, p = _node_main(kind, solve, args)
     if p is not None and p.must_exit_now:
@@ -84,9 +77,10 @@ def node_main(kind: str, solve, args: argparse.Namespace) -> int:
 
 
 def _node_main(kind: str, solve, args: argparse.Namespace):
-    _ME[0] = args.name
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    signal.signal(signal.SIGHUP, _on_sigterm)
+    def on_stop_signal(signum, frame):
+        raise Interrupted(signal_cause(signum, args.name)[1])
+    signal.signal(signal.SIGTERM, on_stop_signal)
+    signal.signal(signal.SIGHUP, on_stop_signal)
     p = None
     try:
         p = Participant(args.name, kind, run_id=args.run_id, connect=[args.connect],
