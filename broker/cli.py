@@ -130,7 +130,8 @@ def _broker(args, argv) -> int:
     """The broker's start-up, in the order that keeps a loaded machine from failing it:
     the Zenoh router first (participants retry until it answers), then the output folder,
     then the slow part (validating the case imports the solvers)."""
-    from protocol.session import Credentials, check_run_id, open_session, session_config
+    from protocol.session import (LISTEN_FAILED, Credentials, ListenError, check_run_id,
+                                  open_session, session_config)
 
     from .broker import Broker, RunStopped, install_stop_signals
     from .case import load_case
@@ -152,7 +153,7 @@ def _broker(args, argv) -> int:
         session = open_session(conf, who="broker: ")
     except ConnectionError as e:
         print(f"cosim: error: {e}", file=sys.stderr)
-        return 1
+        return LISTEN_FAILED if isinstance(e, ListenError) else 1
     out = Path(args.out)
     lock = None
     try:

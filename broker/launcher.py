@@ -27,7 +27,7 @@ from datetime import datetime
 from pathlib import Path
 
 from protocol.runner import LAUNCHER_PID_ENV, STOP_REQUEST_ENV
-from protocol.session import CREDENTIALS_ENV, Credentials, free_tcp_port
+from protocol.session import CREDENTIALS_ENV, LISTEN_FAILED, Credentials, free_tcp_port
 
 from .outdir import LOCK_FD_ENV, OutputFolderError, OutputLock
 
@@ -37,6 +37,9 @@ GRACE_S = 5.0
 # stop-request file), and killed at GRACE_S.
 ASK_AFTER_S = 2.0
 STOP_REQUEST = ".stop-request"
+# The launcher picks the router's port while it is free, but another program can take it
+# before the broker listens: then it starts the run again on another port, this many times.
+LISTEN_ATTEMPTS = 5
 
 
 def _die_with_parent() -> None:
@@ -118,6 +121,7 @@ class Launcher:
         self.nodes: dict[str, str] = {}
         self.killed_by_launcher: set[str] = set()
         self.started = time.monotonic()
+        self.port_attempts = 0
         self.stop_request = self.out / STOP_REQUEST
         try:
             self.stop_request.unlink()
@@ -171,7 +175,9 @@ class Launcher:
                       f"that router (docs/reliability.md)", file=sys.stderr, flush=True)
         else:
             port = net["port"] or free_tcp_port()
+            self.port_attempts += 0 if net["port"] else 1
             connect = listen = f"tcp/127.0.0.1:{port}"
+        self.endpoint = connect
         sets = [a for kv in self.overrides for a in ("--set", kv)]
         broker_argv = ["broker", self.case_path, *sets, "--out", str(self.out), "--run-id", run_id]
         broker_argv += ["--router", connect, "--listen", net["listen"]] if listen is None \
@@ -197,12 +203,35 @@ class Launcher:
                 except ProcessLookupError:
                     pass
 
+    def _port_was_taken(self) -> bool:
+        """The broker could not listen on the port the launcher picked for it."""
+        return (self.procs["broker"].poll() == LISTEN_FAILED
+                and 0 < self.port_attempts < LISTEN_ATTEMPTS)
+
+    def _start_again(self) -> None:
+        """Stop the participants, which are still starting (they only ever reached a port
+        that is not the run's), and start everything on a new port."""
+        taken = self.endpoint
+        self._stop_all(signal.SIGKILL)
+        for p in self.procs.values():
+            p.wait()
+        self.procs.clear()
+        self.killed_by_launcher.clear()
+        self.start()
+        print(f"cosim: note: {taken} was taken by another program before the broker could "
+              f"listen there; the run starts again on {self.endpoint}",
+              file=sys.stderr, flush=True)
+
     def wait(self) -> tuple[int, str]:
         """Watch the children until all have ended; return (exit code, one-line cause)."""
         first_failure: tuple[str, int] | None = None
         failure_at = None
         asked = False
         while True:
+            if self._port_was_taken() and not _StopRequests.count:
+                self._start_again()
+                first_failure, failure_at, asked = None, None, False
+                continue
             if _StopRequests.count:
                 self._interrupt()
                 codes = {n: p.returncode for n, p in self.procs.items()}

@@ -16,6 +16,7 @@ import os
 import re
 import socket
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
@@ -161,8 +162,37 @@ def is_endpoint(ep: str) -> bool:
         bool(re.match(r"^unixsock-stream/\S+$", ep))
 
 
+# Exit status of a process that could not listen on its endpoint (BSD's EX_TEMPFAIL): the
+# launcher then tries another port, since it only picked one that was free a moment before.
+LISTEN_FAILED = 75
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999      # Linux's default
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free now (the OS picks it)."""
+    """A TCP port that is free now, below the OS's ephemeral range where it can.
+
+    A port the OS hands out for bind(0) comes from the same range as the source ports of
+    outgoing connections, so any connect() on the host (every Zenoh link is one) can take
+    it between this check and the listen; that lost a CI run. Ports below the range are
+    never handed out implicitly, so only another program that listens on a chosen port can
+    collide, and the launcher retries on LISTEN_FAILED for that."""
+    import random
+    low, _ = _ephemeral_range()
+    if low > 11000:
+        for port in random.Random().sample(range(10000, low), 50):
+            with socket.socket() as s:
+                try:
+                    s.bind((host, port))
+                except OSError:
+                    continue
+                return port
     with socket.socket() as s:
         s.bind((host, 0))
         return s.getsockname()[1]
@@ -235,6 +265,10 @@ def tls_files() -> tuple[str, str, str] | None:
     return given[0], given[1], given[2]
 
 
+class ListenError(ConnectionError):
+    """The session's listen endpoint is taken or not on this host."""
+
+
 def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:
     """Open a session; a failure is one line without Zenoh's internals."""
     try:
@@ -251,7 +285,7 @@ def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:
         if "Can not create a new" in text or "Address already in use" in text or \
                 "bind" in text.lower():
             listen = json.loads(conf.get_json("listen/endpoints") or "[]")
-            raise ConnectionError(f"{who}cannot listen on {', '.join(listen)}: the address is "
+            raise ListenError(f"{who}cannot listen on {', '.join(listen)}: the address is "
                                   f"in use or not available on this host") from None
         first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
         raise ConnectionError(f"{who}cannot open the Zenoh session: {first.split(' at ')[0]}") \

@@ -508,3 +508,47 @@ def test_a_run_across_hosts_over_mutual_tls_with_credentials(tmp_path):
         assert p.returncode == 0, err
     with h5py.File(tmp_path / "run" / "results.h5", "r") as f:
         assert read_status(f) == "completed" and f["coupling/mass1/window"].shape[0] == 30
+
+
+# `cosim run` with its port choice replaced: the first port it picks is one this process
+# already listens on, as when another program takes the port between the pick and the
+# broker's listen (a CI run was lost that way).
+_PORT_TAKEN = """
+import socket, sys
+import broker.launcher as launcher
+from protocol.session import free_tcp_port
+squatter = socket.socket()
+squatter.bind(("127.0.0.1", 0))
+squatter.listen()
+taken = [squatter.getsockname()[1]]
+launcher.free_tcp_port = lambda: taken.pop() if taken else free_tcp_port()
+from broker.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_port_taken_before_the_broker_listens_starts_the_run_again(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-c", _PORT_TAKEN, "run", str(OSCILLATOR),
+                           "--out", str(out), "--set", "run.end_time=0.1", *EXPLICIT],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "was taken by another program" in proc.stderr, proc.stderr
+    with open_results(out / "results.h5") as f:
+        assert read_status(f) == "completed"
+        assert f["coupling/mass1/window"].shape[0] == 10       # 0.1 s at dt 0.01 s
+
+
+def test_a_taken_port_the_user_chose_is_one_line_and_not_retried(tmp_path):
+    import socket
+    with socket.socket() as squatter:
+        squatter.bind(("127.0.0.1", 0))
+        squatter.listen()
+        port = squatter.getsockname()[1]
+        proc = cosim("run", OSCILLATOR, "--out", tmp_path / "run", "--set",
+                     f"network.port={port}", "--set", "run.end_time=0.1", *EXPLICIT)
+    assert proc.returncode == 1
+    assert f"broker: cannot listen on tcp/127.0.0.1:{port}: the address is in use" in \
+        proc.stderr, proc.stderr
+    assert "was taken" not in proc.stderr
+    assert "Traceback" not in proc.stderr
