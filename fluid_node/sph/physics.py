@@ -4,7 +4,11 @@ and one function per pair term of the continuity and momentum equations.
 A scheme (scheme.py) composes these; adding a term means one function here and one call
 there. Conventions: r_ab = r_a - r_b, v_ab = v_a - v_b, and the kernel gradient is
 grad_a W_ab = fac * r_ab with `fac` from `wendland_fac` (no 1/r, so no division per pair).
-All are scalar functions on floats so LLVM inlines them into the pair loop.
+All are scalar functions on floats so LLVM inlines them into the pair loop. Divisions are
+the dearest operation of the vectorised pair loop (a packed division or square root takes
+several times a multiplication's throughput), so the terms take the three reciprocals a pair
+needs, computed once per pair by the caller: inv_rho_b = 1/rho_b, inv_r2e = 1/(r^2 + eta^2)
+and inv_rho_sum = 1/(rho_a + rho_b) (inv_rho_a once per particle).
 """
 from __future__ import annotations
 
@@ -55,48 +59,49 @@ def hydrostatic_density(depth, rho0, b_tait, g):
 
 # ---------------------------------------------------------------- continuity terms
 @nb.njit(cache=True, inline="always")
-def continuity(m_b, vdotgw, rho_a, rho_b):
+def continuity(m_b, vdotgw, rho_a, inv_rho_b):
     """drho_a/dt += m_b (rho_a/rho_b) v_ab . grad W (DualSPHysics form)."""
-    return m_b * vdotgw * rho_a / rho_b
+    return m_b * vdotgw * rho_a * inv_rho_b
 
 
 @nb.njit(cache=True, inline="always")
-def diffusion_molteni(kh_cs, m_b, rho_a, rho_b, rdotgw, r2_eta2):
+def diffusion_molteni(kh_cs, m_b, rho_a, rho_b, inv_rho_b, rdotgw, inv_r2e):
     """Molteni & Colagrossi (2009) delta-SPH: -2 delta h cs (rho_a/rho_b - 1) m_b r.gradW/(r^2+eta^2)
     (DualSPHysics' DDT form); kh_cs = 2 delta h cs."""
-    return kh_cs * (rho_a - rho_b) * rdotgw * m_b / (rho_b * r2_eta2)  # one division
+    return kh_cs * (rho_a - rho_b) * rdotgw * m_b * inv_rho_b * inv_r2e
 
 
 @nb.njit(cache=True, inline="always")
-def diffusion_fourtakas(kh_cs, m_b, rho_a, rho_b, rdotgw, r2_eta2, drho_hydro):
+def diffusion_fourtakas(kh_cs, m_b, rho_a, rho_b, inv_rho_b, rdotgw, inv_r2e, drho_hydro):
     """Fourtakas et al. (2019): the diffusion acts on the dynamic density only,
     -2 delta h cs ((rho_b - rho_a) - (rho_b^H - rho_a^H)) r.gradW m_b / (rho_b (r^2+eta^2)).
     drho_hydro = rho_b^H - rho_a^H to first order (see scheme.py): no pow per pair."""
-    return -kh_cs * ((rho_b - rho_a) - drho_hydro) * rdotgw * m_b / (rho_b * r2_eta2)
+    return -kh_cs * ((rho_b - rho_a) - drho_hydro) * rdotgw * m_b * inv_rho_b * inv_r2e
 
 
 # ---------------------------------------------------------------- momentum terms (factor of grad W)
 @nb.njit(cache=True, inline="always")
-def pressure_gradient(m_b, p_a, p_b, rho_a, rho_b):
+def pressure_gradient(m_b, p_a, p_b, inv_rho_a, inv_rho_b):
     """dv_a/dt += -m_b (P_a + P_b)/(rho_a rho_b) grad W: returns the factor of grad W."""
-    return -m_b * (p_a + p_b) / (rho_a * rho_b)
+    return -m_b * (p_a + p_b) * inv_rho_a * inv_rho_b
 
 
 @nb.njit(cache=True, inline="always")
-def artificial_viscosity(m_b, alpha_h_cs, vdotr, r2_eta2, rho_a, rho_b):
+def artificial_viscosity(m_b, alpha_h_cs, vdotr, inv_r2e, inv_rho_sum):
     """Monaghan (1992) with cbar = cs (as DualSPHysics): only approaching pairs (v.r < 0);
-    Pi = -alpha cs mu / rhobar, mu = h v.r/(r^2+eta^2); returns -m_b Pi (factor of grad W)."""
+    Pi = -alpha cs mu / rhobar, mu = h v.r/(r^2+eta^2), rhobar = (rho_a + rho_b)/2;
+    returns -m_b Pi (factor of grad W)."""
     if vdotr >= 0.0:
         return 0.0
-    mu = vdotr / r2_eta2  # h is folded into alpha_h_cs
-    return m_b * alpha_h_cs * mu * 2.0 / (rho_a + rho_b)
+    mu = vdotr * inv_r2e  # h is folded into alpha_h_cs
+    return m_b * alpha_h_cs * mu * 2.0 * inv_rho_sum
 
 
 @nb.njit(cache=True, inline="always")
-def laminar_viscosity(m_b, four_nu, rdotgw, r2_eta2, rho_a, rho_b):
+def laminar_viscosity(m_b, four_nu, rdotgw, inv_r2e, inv_rho_sum):
     """Lo & Shao (2002): dv_a/dt += m_b 4 nu (r.gradW) v_ab / ((rho_a+rho_b)(r^2+eta^2));
     returns the factor of v_ab."""
-    return m_b * four_nu * rdotgw / ((rho_a + rho_b) * r2_eta2)
+    return m_b * four_nu * rdotgw * inv_rho_sum * inv_r2e
 
 
 @nb.njit(cache=True, inline="always")

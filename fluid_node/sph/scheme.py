@@ -11,6 +11,7 @@ Layout (one row per particle, always three coordinates; 2-D runs in the x-z plan
   S  [n, 8]  x y z vx vy vz rho p      (one 64-byte cache line per particle)
   S0 [n, 7]  x y z vx vy vz rho at the start of the step (symplectic)
   A  [n, 5]  ax ay az drho/dt viscdt
+  soa [9, n] the pair loop's copy of S by field, and 1/rho (in the binning's scratch buffer)
 Particles are re-sorted by cell before every interaction, so a cell's particles are
 contiguous and a row of three cells along x is one contiguous range (25 ranges per particle
 in 3-D, 5 in 2-D, see REACH). The pair loop is a gather: each particle sums its own neighbours, so the
@@ -113,9 +114,104 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
     # the body must capture PARALLEL, or the serial and parallel builds share one cache entry
     PARALLEL = bool(parallel)
 
-    @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH)
-    def interact(S, kind, cellid, cstart, ng, lg, par, seg, A, tau, gv):
+    @nb.njit(inline="always", fastmath=FASTMATH, error_model="numpy")
+    def wall_pairs(X, Y, Z, VX, VY, VZ, RHO, IRHO, PR, kind, b0, b1, xi, yi, zi, vxa, vya, vza,
+                   rhoa, pa, par, force):
+        """A boundary particle's sums over the fluid particles b0..b1 of one range:
+        (drho/dt, viscdt, and with `force` the fluid's pair force per unit mass);
+        `force` is a constant at each call, so each call compiles to its own loop."""
+        four_h2 = par[P_FOUR_H2]
+        inv_h = par[P_INV_H]
+        c_grad = par[P_CGRAD]
+        eta2 = par[P_ETA2]
+        m = par[P_MASS]
+        ah = par[P_ALPHA_H_CS]
+        four_nu = par[P_FOUR_NU]
+        bfac = par[P_BFAC]
+        gx = par[P_GX]
+        gy = par[P_GY]
+        gz = par[P_GZ]
+        rho0 = par[P_RHO0]
+        hconst = par[P_HCONST]
+        xb = X[b0:b1]
+        yb = Y[b0:b1]
+        zb = Z[b0:b1]
+        vxb = VX[b0:b1]
+        vyb = VY[b0:b1]
+        vzb = VZ[b0:b1]
+        rhobs = RHO[b0:b1]
+        irhobs = IRHO[b0:b1]
+        pbs = PR[b0:b1]
+        kb = kind[b0:b1]
+        dr = 0.0
+        vdt = 0.0
+        axa = 0.0
+        aya = 0.0
+        aza = 0.0
+        for k in range(b1 - b0):
+            ddx = xi - xb[k]
+            ddy = yi - yb[k]
+            ddz = zi - zb[k]
+            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+            if r2 >= four_h2 or kb[k] != FLUID:
+                continue
+            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
+            dvx = vxa - vxb[k]
+            dvy = vya - vyb[k]
+            dvz = vza - vzb[k]
+            rhob = rhobs[k]
+            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
+            inv_rhob = irhobs[k]
+            inv_r2e = 1.0 / (r2 + eta2)
+            dr += continuity(m, fac * vdotr, rhoa, inv_rhob)
+            w = abs(vdotr) * inv_r2e
+            if w > vdt:
+                vdt = w
+            if BODIES and force:
+                pb = pbs[k]
+                if BODY_DYNAMIC:
+                    phb = rho0 * (gx * xb[k] + gy * yb[k] + gz * zb[k]) - hconst
+                    pb = pb - (phb if phb > 0.0 else 0.0)
+                inv_rho_sum = 1.0 / (rhoa + rhob)
+                pf = pressure_gradient(m, pa, pb, 1.0 / rhoa, inv_rhob)
+                if VISC == VISC_ARTIFICIAL:
+                    pf += bfac * artificial_viscosity(m, ah, vdotr, inv_r2e, inv_rho_sum)
+                fx = pf * fac * ddx
+                fy = pf * fac * ddy
+                fz = pf * fac * ddz
+                if VISC != VISC_ARTIFICIAL:
+                    lv = bfac * laminar_viscosity(m, four_nu, fac * r2, inv_r2e, inv_rho_sum)
+                    fx += lv * dvx
+                    fy += lv * dvy
+                    fz += lv * dvz
+                axa += fx
+                aya += fy
+                aza += fz
+        return dr, vdt, axa, aya, aza
+
+    # error_model="numpy": a division is not checked for zero (there is none to raise: every
+    # divisor is a density or a sum of squares plus eta^2), so the pair loop has no exit path.
+    @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH, error_model="numpy")
+    def interact(S, kind, cellid, cstart, ng, lg, par, seg, A, tau, gv, soa):
         _parallel_build = PARALLEL  # noqa: F841 (see above)
+        # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
+        # array per field, in soa, the binning's scratch buffer, so no memory is added) with
+        # 1/rho beside them: the divider, not the arithmetic, limits the pair loop on this
+        # CPU, and a pair now divides once instead of six times (docs/fluid.md, Performance).
+        n = seg[seg.shape[0] - 1]
+        for i in nb.prange(n):
+            for j in range(8):
+                soa[j, i] = S[i, j]
+            soa[8, i] = 1.0 / S[i, 6]
+        X = soa[0]
+        Y = soa[1]
+        Z = soa[2]
+        VX = soa[3]
+        VY = soa[4]
+        VZ = soa[5]
+        RHO = soa[6]
+        PR = soa[7]
+        IRHO = soa[8]   # 1/rho: a division per particle instead of one per pair
         nx = ng[0]
         ny = ng[1]
         nz = ng[2]
@@ -209,13 +305,14 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 vya = S[a, 4]
                 vza = S[a, 5]
                 rhoa = S[a, 6]
+                inv_rhoa = 1.0 / rhoa
                 pa = S[a, 7]
                 dr = 0.0
                 vdt = 0.0
+                axa = 0.0
+                aya = 0.0
+                aza = 0.0
                 if kind[a] == FLUID:
-                    axa = 0.0
-                    aya = 0.0
-                    aza = 0.0
                     if SPS:
                         t0 = tau[a, 0]
                         t1 = tau[a, 1]
@@ -230,19 +327,28 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                         gxz = 0.0
                         gyz = 0.0
                     for r in range(nr):
-                        shx = sxa[r]
-                        shy = sya[r]
-                        shz = sza[r]
-                        for b in range(rs[r], re[r]):
-                            ddx = xa - S[b, 0]
-                            ddy = ya - S[b, 1]
-                            ddz = za - S[b, 2]
-                            if PX:
-                                ddx += shx
-                            if PY:
-                                ddy += shy
-                            if PZ:
-                                ddz += shz
+                        b0 = rs[r]
+                        b1 = re[r]
+                        # views of the range: the inner loop runs over k from 0, so no
+                        # index needs the negative-index fix-up
+                        xb = X[b0:b1]
+                        yb = Y[b0:b1]
+                        zb = Z[b0:b1]
+                        vxb = VX[b0:b1]
+                        vyb = VY[b0:b1]
+                        vzb = VZ[b0:b1]
+                        rhobs = RHO[b0:b1]
+                        irhobs = IRHO[b0:b1]
+                        pbs = PR[b0:b1]
+                        kb = kind[b0:b1]
+                        # the image of a that the range's particles see
+                        xi = xa + sxa[r] if PX else xa
+                        yi = ya + sya[r] if PY else ya
+                        zi = za + sza[r] if PZ else za
+                        for k in range(b1 - b0):
+                            ddx = xi - xb[k]
+                            ddy = yi - yb[k]
+                            ddz = zi - zb[k]
                             r2 = ddx * ddx + ddy * ddy + ddz * ddz
                             if r2 >= four_h2:
                                 continue  # (a itself passes: all its terms carry r_ab, so 0)
@@ -250,60 +356,71 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                             frx = fac * ddx
                             fry = fac * ddy
                             frz = fac * ddz
-                            dvx = vxa - S[b, 3]
-                            dvy = vya - S[b, 4]
-                            dvz = vza - S[b, 5]
-                            rhob = S[b, 6]
-                            pb = S[b, 7]
+                            dvx = vxa - vxb[k]
+                            dvy = vya - vyb[k]
+                            dvz = vza - vzb[k]
+                            rhob = rhobs[k]
+                            pb = pbs[k]
+                            inv_rhob = irhobs[k]
+                            # 1/(r^2+eta^2) and 1/(rho_a+rho_b) from one division
                             r2e = r2 + eta2
+                            rho_sum = rhoa + rhob
+                            d_inv = 1.0 / (r2e * rho_sum)
+                            inv_r2e = d_inv * rho_sum
+                            inv_rho_sum = d_inv * r2e
                             vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-                            fluid_b = kind[b] == FLUID
-                            dr += continuity(m, dvx * frx + dvy * fry + dvz * frz, rhoa, rhob)
+                            fluid_b = kb[k] == FLUID
+                            drho = continuity(m, dvx * frx + dvy * fry + dvz * frz, rhoa,
+                                              inv_rhob)
                             if DDT == DDT_MOLTENI:
-                                if fluid_b:
-                                    dr += diffusion_molteni(khcs, m, rhoa, rhob, fac * r2, r2e)
+                                dd = diffusion_molteni(khcs, m, rhoa, rhob, inv_rhob, fac * r2,
+                                                       inv_r2e)
+                                drho += dd if fluid_b else 0.0
                             elif DDT == DDT_FOURTAKAS:
-                                if fluid_b:
-                                    dr += diffusion_fourtakas(
-                                        khcs, m, rhoa, rhob, fac * r2, r2e,
-                                        -hyd * (gx * ddx + gy * ddy + gz * ddz))
+                                dd = diffusion_fourtakas(khcs, m, rhoa, rhob, inv_rhob, fac * r2,
+                                                         inv_r2e,
+                                                         -hyd * (gx * ddx + gy * ddy + gz * ddz))
+                                drho += dd if fluid_b else 0.0
+                            dr += drho
                             vf = 1.0 if fluid_b else bfac
-                            pf = pressure_gradient(m, pa, pb, rhoa, rhob)
+                            pf = pressure_gradient(m, pa, pb, inv_rhoa, inv_rhob)
                             if VISC == VISC_ARTIFICIAL:
-                                pf += vf * artificial_viscosity(m, ah, vdotr, r2e, rhoa, rhob)
-                            axa += pf * frx
-                            aya += pf * fry
-                            aza += pf * frz
+                                pf += vf * artificial_viscosity(m, ah, vdotr, inv_r2e,
+                                                                inv_rho_sum)
+                            fx = pf * frx
+                            fy = pf * fry
+                            fz = pf * frz
                             if VISC != VISC_ARTIFICIAL:
-                                lv = vf * laminar_viscosity(m, four_nu, fac * r2, r2e, rhoa, rhob)
-                                axa += lv * dvx
-                                aya += lv * dvy
-                                aza += lv * dvz
+                                lv = vf * laminar_viscosity(m, four_nu, fac * r2, inv_r2e,
+                                                            inv_rho_sum)
+                                fx += lv * dvx
+                                fy += lv * dvy
+                                fz += lv * dvz
                             if SPS:
-                                if fluid_b:
-                                    sxx = t0 + tau[b, 0]
-                                    syy = t1 + tau[b, 1]
-                                    szz = t2 + tau[b, 2]
-                                    sxy = t3 + tau[b, 3]
-                                    sxz = t4 + tau[b, 4]
-                                    syz = t5 + tau[b, 5]
-                                    axa += m * (sxx * frx + sxy * fry + sxz * frz)
-                                    aya += m * (sxy * frx + syy * fry + syz * frz)
-                                    aza += m * (sxz * frx + syz * fry + szz * frz)
-                                    vol = -m / rhob
-                                    dv = dvx * vol
-                                    gxx += dv * frx
-                                    gxy += dv * fry
-                                    gxz += dv * frz
-                                    dv = dvy * vol
-                                    gxy += dv * frx
-                                    gyy += dv * fry
-                                    gyz += dv * frz
-                                    dv = dvz * vol
-                                    gxz += dv * frx
-                                    gyz += dv * fry
-                                    gzz += dv * frz
-                            w = abs(vdotr) / r2e
+                                # sub-particle stress and velocity gradient from fluid only
+                                # (tau is zero on boundary particles; the volume masks them)
+                                bb = b0 + k
+                                sxx = t0 + tau[bb, 0]
+                                syy = t1 + tau[bb, 1]
+                                szz = t2 + tau[bb, 2]
+                                sxy = t3 + tau[bb, 3]
+                                sxz = t4 + tau[bb, 4]
+                                syz = t5 + tau[bb, 5]
+                                ms = m if fluid_b else 0.0
+                                fx += ms * (sxx * frx + sxy * fry + sxz * frz)
+                                fy += ms * (sxy * frx + syy * fry + syz * frz)
+                                fz += ms * (sxz * frx + syz * fry + szz * frz)
+                                vol = -ms * inv_rhob
+                                gxx += vol * dvx * frx
+                                gyy += vol * dvy * fry
+                                gzz += vol * dvz * frz
+                                gxy += vol * (dvx * fry + dvy * frx)
+                                gxz += vol * (dvx * frz + dvz * frx)
+                                gyz += vol * (dvy * frz + dvz * fry)
+                            axa += fx
+                            aya += fy
+                            aza += fz
+                            w = abs(vdotr) * inv_r2e
                             if w > vdt:
                                 vdt = w
                     A[a, 0] = axa + gx
@@ -320,62 +437,31 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                     # DBC boundary particle: continuity (and the dt criterion) from fluid only;
                     # a body particle also sums the fluid's pair force on it (no gravity)
                     sum_force = BODIES and kind[a] == BODY
-                    axa = 0.0
-                    aya = 0.0
-                    aza = 0.0
+                    if BODY_DYNAMIC and sum_force:
+                        pha = rho0 * (gx * xa + gy * ya + gz * za) - hconst
+                        pa_ = pa - (pha if pha > 0.0 else 0.0)
+                    else:
+                        pa_ = pa
                     for r in range(nr):
-                        shx = sxa[r]
-                        shy = sya[r]
-                        shz = sza[r]
-                        for b in range(rs[r], re[r]):
-                            if kind[b] != FLUID:
-                                continue
-                            ddx = xa - S[b, 0]
-                            ddy = ya - S[b, 1]
-                            ddz = za - S[b, 2]
-                            if PX:
-                                ddx += shx
-                            if PY:
-                                ddy += shy
-                            if PZ:
-                                ddz += shz
-                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                            if r2 >= four_h2:
-                                continue
-                            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
-                            dvx = vxa - S[b, 3]
-                            dvy = vya - S[b, 4]
-                            dvz = vza - S[b, 5]
-                            rhob = S[b, 6]
-                            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-                            dr += continuity(m, fac * vdotr, rhoa, rhob)
-                            r2e = r2 + eta2
-                            w = abs(vdotr) / r2e
-                            if w > vdt:
-                                vdt = w
-                            if BODIES:
-                                if sum_force:
-                                    pb_ = S[b, 7]
-                                    pa_ = pa
-                                    if BODY_DYNAMIC:
-                                        pha = rho0 * (gx * xa + gy * ya + gz * za) - hconst
-                                        phb = rho0 * (gx * S[b, 0] + gy * S[b, 1]
-                                                      + gz * S[b, 2]) - hconst
-                                        pa_ = pa - (pha if pha > 0.0 else 0.0)
-                                        pb_ = pb_ - (phb if phb > 0.0 else 0.0)
-                                    pf = pressure_gradient(m, pa_, pb_, rhoa, rhob)
-                                    if VISC == VISC_ARTIFICIAL:
-                                        pf += bfac * artificial_viscosity(m, ah, vdotr, r2e,
-                                                                          rhoa, rhob)
-                                    axa += pf * fac * ddx
-                                    aya += pf * fac * ddy
-                                    aza += pf * fac * ddz
-                                    if VISC != VISC_ARTIFICIAL:
-                                        lv = bfac * laminar_viscosity(m, four_nu, fac * r2, r2e,
-                                                                      rhoa, rhob)
-                                        axa += lv * dvx
-                                        aya += lv * dvy
-                                        aza += lv * dvz
+                        b0 = rs[r]
+                        b1 = re[r]
+                        xi = xa + sxa[r] if PX else xa
+                        yi = ya + sya[r] if PY else ya
+                        zi = za + sza[r] if PZ else za
+                        # the force sum is a constant at each call: two loops, and the
+                        # wall particles' one does continuity alone
+                        if sum_force:
+                            sums = wall_pairs(X, Y, Z, VX, VY, VZ, RHO, IRHO, PR, kind, b0, b1, xi, yi,
+                                           zi, vxa, vya, vza, rhoa, pa_, par, True)
+                        else:
+                            sums = wall_pairs(X, Y, Z, VX, VY, VZ, RHO, IRHO, PR, kind, b0, b1, xi, yi,
+                                           zi, vxa, vya, vza, rhoa, pa_, par, False)
+                        dr += sums[0]
+                        if sums[1] > vdt:
+                            vdt = sums[1]
+                        axa += sums[2]
+                        aya += sums[3]
+                        aza += sums[4]
                     A[a, 0] = axa
                     A[a, 1] = aya
                     A[a, 2] = aza

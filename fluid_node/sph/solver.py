@@ -169,7 +169,10 @@ class FluidSolver:
         self._cell = np.empty(n, np.int64)
         self._perm = np.empty(n, np.int64)
         self._cellid = np.empty(n, np.int64)
-        self._scratch = np.empty((n, 8))
+        self._scratch = np.empty((n, 9))
+        # the pair loop's structure-of-arrays copy of S lives in the same buffer (the
+        # binning uses it only while it sorts)
+        self._soa = self._scratch.reshape(9, n)
         self._iscratch = np.empty(n, np.int64)
         self._counts = np.empty(ncells + 1, np.int64)
         self._cstart = np.empty(ncells + 2, np.int64)
@@ -538,7 +541,7 @@ class FluidSolver:
 
     def _interact(self):
         self.k.interact(self.S, self.kind, self._cellid, self._cstart, self._ng, self._lg,
-                        self._par, self._seg, self.A, self.tau, self.gv)
+                        self._par, self._seg, self.A, self.tau, self.gv, self._soa)
         if self._point_forces is not None:
             pts, f = self._point_forces
             self._point_dry = sc.spread_point_forces(
