@@ -668,6 +668,66 @@ def corrector(S, S0, A, kind, n, dt, rho0):
     return rmin, rmax, v2max, bad
 
 
+# ---------------------------------------------------------------- Verlet integration
+@nb.njit(cache=True, nogil=True)
+def verlet(S, S0, A, kind, n, dt, rho0, corrective):
+    """One Verlet step with the forces at t^n (DualSPHysics' Verlet scheme, one force
+    evaluation per step against the symplectic scheme's two). On entry S holds t^n and S0
+    the velocity and density at t^{n-1}; on return S holds t^{n+1} and S0 t^n.
+      r^{n+1} = r^n + dt v^n + dt^2/2 a^n
+      v^{n+1} = v^{n-1} + 2 dt a^n,   rho^{n+1} = rho^{n-1} + 2 dt drho^n
+    and on a corrective step (the first, after a restore, and every verlet_steps, which keeps
+    the two interleaved solutions of the leapfrog from drifting apart):
+      v^{n+1} = v^n + dt a^n,         rho^{n+1} = rho^n + dt drho^n.
+    Returns (fluid rho min, fluid rho max, max fluid speed^2, count of non-finite values)."""
+    rmin = np.inf
+    rmax = -np.inf
+    v2max = 0.0
+    bad = 0
+    half_dt2 = 0.5 * dt * dt
+    for i in range(n):
+        rho_n = S[i, 6]
+        if corrective:
+            rho = rho_n + dt * A[i, 3]
+        else:
+            rho = S0[i, 6] + 2.0 * dt * A[i, 3]
+        S0[i, 6] = rho_n
+        if kind[i] == FLUID:
+            v2 = 0.0
+            for k in range(3):
+                v_n = S[i, 3 + k]
+                if corrective:
+                    v1 = v_n + dt * A[i, k]
+                else:
+                    v1 = S0[i, 3 + k] + 2.0 * dt * A[i, k]
+                S0[i, 3 + k] = v_n
+                S[i, k] += dt * v_n + half_dt2 * A[i, k]
+                S[i, 3 + k] = v1
+                v2 += v1 * v1
+            S[i, 6] = rho
+            if not (math.isfinite(v2) and math.isfinite(rho)
+                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])):
+                bad += 1
+                continue
+            if rho < rmin:
+                rmin = rho
+            if rho > rmax:
+                rmax = rho
+            if v2 > v2max:
+                v2max = v2
+        else:
+            if not math.isfinite(rho):
+                bad += 1
+            # DBC: boundary density may not fall below rho0 (it would attract fluid)
+            S[i, 6] = rho if rho > rho0 else rho0
+            for k in range(3):
+                S0[i, 3 + k] = S[i, 3 + k]
+            if kind[i] == BODY:   # prescribed velocity, held over the step
+                for k in range(3):
+                    S[i, k] += dt * S[i, 3 + k]
+    return rmin, rmax, v2max, bad
+
+
 # ---------------------------------------------------------------- moving boundary particles
 @nb.njit(cache=True)
 def set_body_motion(S, kind, ids, n, id0, pos, vel):
@@ -872,3 +932,4 @@ def spread_point_forces(points, forces, S, kind, cstart, ng, lg, dmin, dmax, ice
             for c in range(3):
                 A[b, c] += forces[j, c] * w[i] * scale
     return dry
+

@@ -132,6 +132,13 @@ FLUID_SECTION = Table({
                       check=non_negative, expect="non-negative"),
     "cfl": optional(float, 0.2, "CFL number of the variable time step", check=positive,
                     expect="positive"),
+    "integrator": optional(str, "symplectic", "time integration: 'symplectic' (two force "
+                           "evaluations per step, second order) or 'verlet' (DualSPHysics' "
+                           "Verlet: one force evaluation per step, a corrective step every "
+                           "verlet_steps)", choices=("symplectic", "verlet")),
+    "verlet_steps": optional(int, 40, "Verlet: a corrective (Euler) step every this many "
+                             "steps (DualSPHysics' VerletSteps)", check=positive,
+                             expect="positive"),
     "rho0": optional(float, 1000.0, "reference density (Tait EOS, gamma = 7)", unit="kg/m^3",
                      check=positive, expect="positive"),
     "gravity": optional(list, [], "gravity vector; empty = -9.81 m/s^2 along the last axis",

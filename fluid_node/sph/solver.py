@@ -62,6 +62,11 @@ class FluidSolver:
         self.gravity = to3(s["gravity"], d)
         self._g_mag = g_mag = float(np.linalg.norm(self.gravity))
         self.cfl = s["cfl"]
+        self.integrator = s["integrator"]
+        self._verlet = self.integrator == "verlet"
+        self._verlet_steps = s["verlet_steps"]
+        # steps to the next Verlet corrective step; 0 = the next one is (no t^{n-1} yet)
+        self._verlet_left = 0
         h_swl = s["h_swl"]
         if h_swl == 0.0:
             tops = [f["max"][-1] for f in s["fills"]]
@@ -478,7 +483,9 @@ class FluidSolver:
                 "lost": (self.lost_fluid, self.lost_boundary), "dt_first": self._dt_first,
                 "last": dict(self._last), "next_probe": self._next_probe,
                 "body": (self._body_pos.copy(), self._body_vel.copy(),
-                         self._body_force.copy())}
+                         self._body_force.copy()),
+                # Verlet's t^{n-1}, so that a repeated window steps exactly as the first
+                "verlet": (self.S0[:n].copy(), self._verlet_left) if self._verlet else None}
 
     def restore_state(self, token: dict) -> None:
         self._check_alive()
@@ -492,6 +499,8 @@ class FluidSolver:
         self._next_probe = token["next_probe"]
         bp, bv, bf = token["body"]
         self._body_pos[:], self._body_vel[:], self._body_force[:] = bp, bv, bf
+        if token["verlet"] is not None:
+            self.S0[:n], self._verlet_left = token["verlet"]
         self._forces_valid = False
         self._binned = False
 
@@ -507,6 +516,8 @@ class FluidSolver:
             k = self.k
             k.predictor(self.S, self.S0, self.A, self.kind, 0, 0.0, self.rho0)
             k.corrector(self.S, self.S0, self.A, self.kind, 0, 0.0, self.rho0)
+            if self._verlet:
+                sc.verlet(self.S, self.S0, self.A, self.kind, 0, 0.0, self.rho0, True)
             sc.dt_inputs(self.A, self.kind, 0)
             if self.features.bodies:
                 sc.set_body_motion(self.S, self.kind, self.ids, 0, 0, self._body_pos,
@@ -525,6 +536,8 @@ class FluidSolver:
             self.n = n
 
     def _bin(self, with_s0: bool):
+        # Verlet keeps t^{n-1} in S0 from step to step: it moves with its particles
+        with_s0 = with_s0 or self._verlet
         kept, fl_rm, bd_rm, bad = self.k.bin_sort(
             self.n, self.S, self.S0, with_s0, self.kind, self.ids, self.tau,
             self.features.visc == sc.VISC_LAMINAR_SPS, self._cell, self._perm, self._counts,
@@ -591,8 +604,9 @@ class FluidSolver:
         return dt
 
     def step(self, dt: float) -> None:
-        """Advance one symplectic step of size dt (two force evaluations). Raises
-        FluidDivergence (after which the solver must not be sampled or stepped again)."""
+        """Advance one step of size dt (symplectic: two force evaluations; Verlet: one).
+        Raises FluidDivergence (after which the solver must not be sampled or stepped
+        again)."""
         self.begin_step(dt)
         self.finish_step()
 
@@ -609,6 +623,13 @@ class FluidSolver:
         self._ensure_forces()
         if self.wavemaker is not None:
             self._drive_wavemaker(dt)
+        if self._verlet:
+            # the step's forces are those at t^n, computed already (stable_dt, or above)
+            if self.features.bodies:
+                sc.body_forces(self.A, self.kind, self.ids, self.n, self._body_id0, self.mass,
+                               self._body_force)
+            self._pending_dt = dt
+            return
         k = self.k
         k.predictor(self.S, self.S0, self.A, self.kind, self.n, dt, self.rho0)
         self._bin(with_s0=True)
@@ -624,8 +645,14 @@ class FluidSolver:
         if dt is None:
             raise RuntimeError("finish_step() without begin_step()")
         k = self.k
-        rmin, rmax, v2max, bad = k.corrector(self.S, self.S0, self.A, self.kind, self.n, dt,
-                                             self.rho0)
+        if self._verlet:
+            corrective = self._verlet_left == 0
+            self._verlet_left = self._verlet_steps - 1 if corrective else self._verlet_left - 1
+            rmin, rmax, v2max, bad = sc.verlet(self.S, self.S0, self.A, self.kind, self.n, dt,
+                                               self.rho0, corrective)
+        else:
+            rmin, rmax, v2max, bad = k.corrector(self.S, self.S0, self.A, self.kind, self.n,
+                                                 dt, self.rho0)
         if self.features.bodies:   # where the bodies moved to over the step
             self._body_pos += dt * self._body_vel
         if self._damping is not None:
