@@ -114,81 +114,6 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
     # the body must capture PARALLEL, or the serial and parallel builds share one cache entry
     PARALLEL = bool(parallel)
 
-    @nb.njit(inline="always", fastmath=FASTMATH, error_model="numpy")
-    def wall_pairs(X, Y, Z, VX, VY, VZ, RHO, IRHO, PR, kind, b0, b1, xi, yi, zi, vxa, vya, vza,
-                   rhoa, pa, par, force):
-        """A boundary particle's sums over the fluid particles b0..b1 of one range:
-        (drho/dt, viscdt, and with `force` the fluid's pair force per unit mass);
-        `force` is a constant at each call, so each call compiles to its own loop."""
-        four_h2 = par[P_FOUR_H2]
-        inv_h = par[P_INV_H]
-        c_grad = par[P_CGRAD]
-        eta2 = par[P_ETA2]
-        m = par[P_MASS]
-        ah = par[P_ALPHA_H_CS]
-        four_nu = par[P_FOUR_NU]
-        bfac = par[P_BFAC]
-        gx = par[P_GX]
-        gy = par[P_GY]
-        gz = par[P_GZ]
-        rho0 = par[P_RHO0]
-        hconst = par[P_HCONST]
-        xb = X[b0:b1]
-        yb = Y[b0:b1]
-        zb = Z[b0:b1]
-        vxb = VX[b0:b1]
-        vyb = VY[b0:b1]
-        vzb = VZ[b0:b1]
-        rhobs = RHO[b0:b1]
-        irhobs = IRHO[b0:b1]
-        pbs = PR[b0:b1]
-        kb = kind[b0:b1]
-        dr = 0.0
-        vdt = 0.0
-        axa = 0.0
-        aya = 0.0
-        aza = 0.0
-        for k in range(b1 - b0):
-            ddx = xi - xb[k]
-            ddy = yi - yb[k]
-            ddz = zi - zb[k]
-            r2 = ddx * ddx + ddy * ddy + ddz * ddz
-            if r2 >= four_h2 or kb[k] != FLUID:
-                continue
-            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
-            dvx = vxa - vxb[k]
-            dvy = vya - vyb[k]
-            dvz = vza - vzb[k]
-            rhob = rhobs[k]
-            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-            inv_rhob = irhobs[k]
-            inv_r2e = 1.0 / (r2 + eta2)
-            dr += continuity(m, fac * vdotr, rhoa, inv_rhob)
-            w = abs(vdotr) * inv_r2e
-            if w > vdt:
-                vdt = w
-            if BODIES and force:
-                pb = pbs[k]
-                if BODY_DYNAMIC:
-                    phb = rho0 * (gx * xb[k] + gy * yb[k] + gz * zb[k]) - hconst
-                    pb = pb - (phb if phb > 0.0 else 0.0)
-                inv_rho_sum = 1.0 / (rhoa + rhob)
-                pf = pressure_gradient(m, pa, pb, 1.0 / rhoa, inv_rhob)
-                if VISC == VISC_ARTIFICIAL:
-                    pf += bfac * artificial_viscosity(m, ah, vdotr, inv_r2e, inv_rho_sum)
-                fx = pf * fac * ddx
-                fy = pf * fac * ddy
-                fz = pf * fac * ddz
-                if VISC != VISC_ARTIFICIAL:
-                    lv = bfac * laminar_viscosity(m, four_nu, fac * r2, inv_r2e, inv_rho_sum)
-                    fx += lv * dvx
-                    fy += lv * dvy
-                    fz += lv * dvz
-                axa += fx
-                aya += fy
-                aza += fz
-        return dr, vdt, axa, aya, aza
-
     # error_model="numpy": a division is not checked for zero (there is none to raise: every
     # divisor is a density or a sum of squares plus eta^2), so the pair loop has no exit path.
     @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH, error_model="numpy")
@@ -443,25 +368,50 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                     else:
                         pa_ = pa
                     for r in range(nr):
-                        b0 = rs[r]
-                        b1 = re[r]
                         xi = xa + sxa[r] if PX else xa
                         yi = ya + sya[r] if PY else ya
                         zi = za + sza[r] if PZ else za
-                        # the force sum is a constant at each call: two loops, and the
-                        # wall particles' one does continuity alone
-                        if sum_force:
-                            sums = wall_pairs(X, Y, Z, VX, VY, VZ, RHO, IRHO, PR, kind, b0, b1, xi, yi,
-                                           zi, vxa, vya, vza, rhoa, pa_, par, True)
-                        else:
-                            sums = wall_pairs(X, Y, Z, VX, VY, VZ, RHO, IRHO, PR, kind, b0, b1, xi, yi,
-                                           zi, vxa, vya, vza, rhoa, pa_, par, False)
-                        dr += sums[0]
-                        if sums[1] > vdt:
-                            vdt = sums[1]
-                        axa += sums[2]
-                        aya += sums[3]
-                        aza += sums[4]
+                        for bb in range(rs[r], re[r]):
+                            if kind[bb] != FLUID:
+                                continue    # (most of a wall particle's candidates are walls)
+                            ddx = xi - X[bb]
+                            ddy = yi - Y[bb]
+                            ddz = zi - Z[bb]
+                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                            if r2 >= four_h2:
+                                continue
+                            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
+                            dvx = vxa - VX[bb]
+                            dvy = vya - VY[bb]
+                            dvz = vza - VZ[bb]
+                            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
+                            inv_rhob = IRHO[bb]
+                            inv_r2e = 1.0 / (r2 + eta2)
+                            dr += continuity(m, fac * vdotr, rhoa, inv_rhob)
+                            w = abs(vdotr) * inv_r2e
+                            if w > vdt:
+                                vdt = w
+                            if BODIES:
+                                if sum_force:
+                                    pb = PR[bb]
+                                    if BODY_DYNAMIC:
+                                        phb = rho0 * (gx * X[bb] + gy * Y[bb] + gz * Z[bb]) \
+                                            - hconst
+                                        pb = pb - (phb if phb > 0.0 else 0.0)
+                                    inv_rho_sum = 1.0 / (rhoa + RHO[bb])
+                                    pf = pressure_gradient(m, pa_, pb, inv_rhoa, inv_rhob)
+                                    if VISC == VISC_ARTIFICIAL:
+                                        pf += bfac * artificial_viscosity(m, ah, vdotr, inv_r2e,
+                                                                          inv_rho_sum)
+                                    axa += pf * fac * ddx
+                                    aya += pf * fac * ddy
+                                    aza += pf * fac * ddz
+                                    if VISC != VISC_ARTIFICIAL:
+                                        lv = bfac * laminar_viscosity(m, four_nu, fac * r2,
+                                                                      inv_r2e, inv_rho_sum)
+                                        axa += lv * dvx
+                                        aya += lv * dvy
+                                        aza += lv * dvz
                     A[a, 0] = axa
                     A[a, 1] = aya
                     A[a, 2] = aza

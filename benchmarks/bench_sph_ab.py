@@ -1,0 +1,161 @@
+"""Side-by-side throughput of the SPH fluid: this tree against a baseline commit, in one
+sitting, interleaved, so that the machine's load hits both alike.
+
+    python benchmarks/bench_sph_ab.py --base 23839a1            # 3 rounds, 1 and 2 threads
+    python benchmarks/bench_sph_ab.py --base REV --rounds 5 --threads 1
+
+The baseline is checked out into a temporary git worktree (its Numba cache starts cold; the
+compile is done before any timing). Each measurement is its own process (NUMBA_NUM_THREADS
+set before Numba loads): build the scene, take warm-up steps, then time `steps` steps.
+Scenes: the 3-D DualSPHysics dam break (173,675 particles) and the fluid of the main job,
+the 2-D blade flume of cases/blade_waves_2d_morison_l20.toml without its blade. Rounds run
+base, this tree (symplectic), this tree (Verlet) in turn; the report gives medians, the
+spread of the per-round ratios, and the load average over the run.
+
+Results: benchmarks/results/sph_ab.json and sph_ab.md. A particle-step is one particle
+advanced by one step of the integrator named (symplectic: two force evaluations; Verlet:
+one), so the Verlet rows are a cheaper step, not a faster force loop: see the ratio rows.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+
+def flume_2d():
+    import tomllib
+    with open(ROOT / "cases" / "blade_waves_2d_morison_l20.toml", "rb") as f:
+        fluid = tomllib.load(f)["fluid"]
+    keep = {"dimensions", "dp", "coefh", "coefsound", "cfl", "probe_rate", "viscosity",
+            "density_diffusion", "boxes", "fills", "wavemaker", "damping", "probes", "domain",
+            "h_swl", "rho0", "limits"}
+    return {k: v for k, v in fluid.items() if k in keep}
+
+
+def dam_break_3d():
+    from bench_sph import dam_break_3d_dsph
+    return dam_break_3d_dsph()
+
+
+SCENES = {"3d_dam_break": (dam_break_3d, 3, 12), "2d_flume": (flume_2d, 20, 400)}
+
+
+def worker(spec: dict) -> dict:
+    import numba
+    from fluid_node.sph import FluidSolver
+    sec = SCENES[spec["scene"]][0]()
+    if spec.get("integrator"):
+        sec["integrator"] = spec["integrator"]
+    s = FluidSolver(sec)
+    warm, steps = SCENES[spec["scene"]][1:]
+    for _ in range(warm):
+        s.step(s.stable_dt())
+    counts = 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        counts += s.n
+        s.step(s.stable_dt())
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"particles": s.n, "rate": counts / wall, "rate_cpu": counts / cpu * numba.get_num_threads(),
+            "wall_s": wall, "cpu_s": cpu, "compile_or_cache_s": s.compile_seconds,
+            "bytes_per_particle": s.memory_bytes() / s.n, "sim_time": s.time,
+            "threads": numba.get_num_threads()}
+
+
+def run(tree: Path, spec: dict, threads: int) -> dict:
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), PYTHONPATH=str(tree))
+    r = subprocess.run([sys.executable, __file__, "--worker", json.dumps(spec)], env=env,
+                       capture_output=True, text=True, cwd=tree, timeout=3600)
+    if r.returncode:
+        raise RuntimeError(f"{tree} {spec} x{threads} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--base", help="baseline git revision (required)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES))
+    ap.add_argument("--worker")
+    a = ap.parse_args()
+    if a.worker:
+        print(json.dumps(worker(json.loads(a.worker))))
+        return 0
+    if not a.base:
+        ap.error("--base REV is required (the commit to compare against)")
+    base_rev = subprocess.run(["git", "rev-parse", "--short", a.base], cwd=ROOT, check=True,
+                              capture_output=True, text=True).stdout.strip()
+    head_rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
+                              capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=ROOT, capture_output=True, text=True).stdout.strip())
+    variants = [("base", None), ("head", None), ("head_verlet", "verlet")]
+    rows, loads = {}, []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "base"
+        subprocess.run(["git", "worktree", "add", "--detach", str(base), a.base], cwd=ROOT,
+                       check=True, capture_output=True)
+        try:
+            trees = {"base": base, "head": ROOT, "head_verlet": ROOT}
+            for scene in a.scenes:
+                for th in a.threads:
+                    for rnd in range(a.rounds):
+                        for name, integ in variants:
+                            spec = {"scene": scene, "integrator": integ}
+                            res = run(trees[name], spec, th)
+                            loads.append(os.getloadavg()[0])
+                            rows.setdefault(f"{scene}|{th}|{name}", []).append(res)
+                            print(f"{scene} x{th} {name} round {rnd + 1}: "
+                                  f"{res['rate']:.3g} particle-steps/s "
+                                  f"(cpu-based {res['rate_cpu']:.3g}), load {loads[-1]:.2f}",
+                                  flush=True)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT,
+                           capture_output=True)
+    out = {"base": base_rev, "head": head_rev + ("+dirty" if dirty else ""),
+           "date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(),
+           "load_min_median_max": [min(loads), statistics.median(loads), max(loads)],
+           "rows": rows}
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "sph_ab.json").write_text(json.dumps(out, indent=1) + "\n")
+    (RESULTS / "sph_ab.md").write_text(report(out))
+    print(report(out))
+    return 0
+
+
+def report(out: dict) -> str:
+    lines = [f"# SPH throughput, side by side: {out['head']} against {out['base']}", "",
+             f"{out['date']}, {out['cpus']} CPUs; generated by `benchmarks/bench_sph_ab.py`, "
+             f"raw runs in `sph_ab.json`. 1-minute load average during the runs "
+             f"{out['load_min_median_max'][0]:.2f} / {out['load_min_median_max'][1]:.2f} / "
+             f"{out['load_min_median_max'][2]:.2f} (min / median / max). Rates in "
+             "particle-steps per second, median over rounds (wall clock); the ratio is "
+             "the median of the per-round ratios to the baseline run beside it, with their "
+             "range.", "",
+             "| scene | threads | variant | particles | rate | ratio to base (range) | "
+             "B/particle |", "|---|---|---|---|---|---|---|"]
+    for key, runs in out["rows"].items():
+        scene, th, name = key.split("|")
+        base = out["rows"][f"{scene}|{th}|base"]
+        ratios = [r["rate"] / b["rate"] for r, b in zip(runs, base)]
+        lines.append(f"| {scene} | {th} | {name} | {runs[0]['particles']} | "
+                     f"{statistics.median(r['rate'] for r in runs):.3g} | "
+                     f"{statistics.median(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f}) | "
+                     f"{runs[0]['bytes_per_particle']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
