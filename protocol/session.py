@@ -167,12 +167,12 @@ def is_endpoint(ep: str) -> bool:
 LISTEN_FAILED = 75
 
 
-def _ephemeral_range() -> tuple[int, int]:
+def _ephemeral_low() -> int:
+    """The lowest port the OS hands out for bind(0) and connect()."""
     try:
-        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
-        return int(low), int(high)
-    except (OSError, ValueError):
-        return 32768, 60999      # Linux's default
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768      # Linux's default
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -184,7 +184,7 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
     never handed out implicitly, so only another program that listens on a chosen port can
     collide, and the launcher retries on LISTEN_FAILED for that."""
     import random
-    low, _ = _ephemeral_range()
+    low = _ephemeral_low()
     if low > 11000:
         for port in random.Random().sample(range(10000, low), 50):
             with socket.socket() as s:
@@ -286,7 +286,7 @@ def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:
                 "bind" in text.lower():
             listen = json.loads(conf.get_json("listen/endpoints") or "[]")
             raise ListenError(f"{who}cannot listen on {', '.join(listen)}: the address is "
-                                  f"in use or not available on this host") from None
+                              f"in use or not available on this host") from None
         first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
         raise ConnectionError(f"{who}cannot open the Zenoh session: {first.split(' at ')[0]}") \
             from None

@@ -4,11 +4,12 @@ and one function per pair term of the continuity and momentum equations.
 A scheme (scheme.py) composes these; adding a term means one function here and one call
 there. Conventions: r_ab = r_a - r_b, v_ab = v_a - v_b, and the kernel gradient is
 grad_a W_ab = fac * r_ab with `fac` from `wendland_fac` (no 1/r, so no division per pair).
-All are scalar functions on floats so LLVM inlines them into the pair loop. Divisions are
-the dearest operation of the vectorised pair loop (a packed division or square root takes
-several times a multiplication's throughput), so the terms take the three reciprocals a pair
-needs, computed once per pair by the caller: inv_rho_b = 1/rho_b, inv_r2e = 1/(r^2 + eta^2)
-and inv_rho_sum = 1/(rho_a + rho_b) (inv_rho_a once per particle).
+All are scalar functions on floats so LLVM inlines them into the pair loop. Divisions limit
+the pair loop on this project's CPUs (a division or square root takes several times a
+multiplication's throughput; docs/fluid.md, Performance), so the terms take the reciprocals
+a pair needs, which the caller computes once: inv_rho_a per particle, inv_rho_b per particle
+(read, not divided, per pair), and inv_r2e = 1/(r^2 + eta^2) and inv_rho_sum =
+1/(rho_a + rho_b) from one division per pair.
 """
 from __future__ import annotations
 

@@ -322,26 +322,24 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 fy += lv * dvy
                                 fz += lv * dvz
                             if SPS:
-                                # sub-particle stress and velocity gradient from fluid only
-                                # (tau is zero on boundary particles; the volume masks them)
-                                bb = b0 + k
-                                sxx = t0 + tau[bb, 0]
-                                syy = t1 + tau[bb, 1]
-                                szz = t2 + tau[bb, 2]
-                                sxy = t3 + tau[bb, 3]
-                                sxz = t4 + tau[bb, 4]
-                                syz = t5 + tau[bb, 5]
-                                ms = m if fluid_b else 0.0
-                                fx += ms * (sxx * frx + sxy * fry + sxz * frz)
-                                fy += ms * (sxy * frx + syy * fry + syz * frz)
-                                fz += ms * (sxz * frx + syz * fry + szz * frz)
-                                vol = -ms * inv_rhob
-                                gxx += vol * dvx * frx
-                                gyy += vol * dvy * fry
-                                gzz += vol * dvz * frz
-                                gxy += vol * (dvx * fry + dvy * frx)
-                                gxz += vol * (dvx * frz + dvz * frx)
-                                gyz += vol * (dvy * frz + dvz * fry)
+                                if fluid_b:   # sub-particle stress and velocity gradient
+                                    bb = b0 + k
+                                    sxx = t0 + tau[bb, 0]
+                                    syy = t1 + tau[bb, 1]
+                                    szz = t2 + tau[bb, 2]
+                                    sxy = t3 + tau[bb, 3]
+                                    sxz = t4 + tau[bb, 4]
+                                    syz = t5 + tau[bb, 5]
+                                    fx += m * (sxx * frx + sxy * fry + sxz * frz)
+                                    fy += m * (sxy * frx + syy * fry + syz * frz)
+                                    fz += m * (sxz * frx + syz * fry + szz * frz)
+                                    vol = -m * inv_rhob
+                                    gxx += vol * dvx * frx
+                                    gyy += vol * dvy * fry
+                                    gzz += vol * dvz * frz
+                                    gxy += vol * (dvx * fry + dvy * frx)
+                                    gxz += vol * (dvx * frz + dvz * frx)
+                                    gyz += vol * (dvy * frz + dvz * fry)
                             axa += fx
                             aya += fy
                             aza += fz
