@@ -30,8 +30,8 @@ from pathlib import Path
 
 import zenoh
 
-from protocol.messages import (MAX_CONTROL_BYTES, PROTOCOL_VERSION, Message, MsgType,
-                               ProtocolError, check_control, decode, encode)
+from protocol.messages import (MAX_CONTROL_BYTES, PROTOCOL_VERSION, RAGGED, Message,
+                               MsgType, ProtocolError, check_control, decode, encode)
 from protocol.runner import signal_cause
 from protocol.session import Keys
 
@@ -46,7 +46,7 @@ DISAPPEARED_GRACE_S = 1.0
 STALL_BEFORE_FIRST_WINDOW_S = 300.0   # the first window may include Numba compiles
 STALL_MIN_S = 30.0
 STALL_WINDOWS = 20.0                  # x the slowest window so far (the first one excepted)
-MAX_QUEUED_BYTES = 64 * 2 ** 20       # events waiting for the main thread
+MAX_QUEUED_BYTES = 3 * MAX_CONTROL_BYTES  # events waiting for the main thread (96 MiB)
 MAX_WARNINGS = 20
 
 
@@ -191,6 +191,9 @@ class Broker:
             status = state if not cause else f"{state}: {cause}"
             try:
                 self.writer.close(status)
+                if self.writer.ragged:   # particle snapshots: the ParaView time series
+                    from .xdmf import write_xdmf_after_run
+                    write_xdmf_after_run(self.writer.path)
             except Exception as e:  # noqa: BLE001
                 print(f"cosim: warning: closing results.h5 failed: {e}", file=sys.stderr)
             write_status(self.out_dir, state, cause, self.windows_done,
@@ -452,6 +455,11 @@ class Broker:
                 self._warn(f"dropped a REPORT from {m.name!r} with outputs it never declared: "
                            f"{sorted(set(msg.arrays) - set(declared))}")
                 return
+            fixed = [r for r in msg.meta.get("ragged") or [] if declared[r][:1] != [RAGGED]]
+            if fixed:
+                self._warn(f"dropped a REPORT from {m.name!r} that sends the fixed-shape "
+                           f"outputs {sorted(fixed)} as ragged")
+                return
             for w in windows:
                 took = w["compute_s"] + w["wait_s"]
                 if w["window"] == 0:
@@ -503,7 +511,8 @@ class Broker:
         m.info = meta
         self._send(key, MsgType.CONFIG, {
             "run": self.case["run"], "coupling": self.case["coupling"],
-            "section": self.case[m.name], "run_id": self.run_id})
+            "output": self.case["output"], "section": self.case[m.name],
+            "run_id": self.run_id})
 
 
 def format_duration(seconds: float) -> str:

@@ -29,6 +29,8 @@ NODE_MODULES = {
 }
 
 SCHEMES = ("serial-explicit", "parallel-explicit", "serial-implicit")
+# what a particle snapshot may hold besides positions and kinds (output.particles.fields)
+PARTICLE_FIELDS = ("velocity", "pressure", "density")
 
 # Bounds on simulated times (docs/backends.md, "What cosim check checks"). A window far below
 # any solver's step is a typo; the nodes divide by windows and by their squares (the
@@ -116,6 +118,16 @@ OUTPUT = Table({
                                expect="zero or positive"),
     "progress_interval": optional(float, 1.0, "seconds between progress lines", unit="s",
                                   check=positive, expect="positive"),
+    "particles": optional(Table({
+        "rate": optional(float, 0.0, "snapshots per second of simulated time (the first "
+                         "window, the first window at or after each multiple of 1/rate, and "
+                         "the last); 0 writes none", unit="Hz", check=non_negative,
+                         expect="zero or positive"),
+        "fields": optional(list, list(PARTICLE_FIELDS), "what each snapshot holds besides the "
+                           "positions and the particle kind", item=str,
+                           choices=PARTICLE_FIELDS),
+    }, doc="particle snapshots of the fluid, for ParaView (results.xdmf beside results.h5; "
+           "docs/results.md); off by default"), {}, "particle snapshots (fluid cases)"),
 })
 
 FIXED = {"run": RUN, "coupling": COUPLING, "network": NETWORK, "output": OUTPUT}
@@ -176,6 +188,7 @@ def validate_case(raw: dict, origin: str, report=None) -> dict:
     if case["coupling"]["scheme"] == "parallel-explicit" and case["coupling"]["window"] <= 0:
         raise CaseError(f"{origin}: coupling.window must be positive for the parallel-explicit "
                         f"scheme (both participants advance at once, so neither can propose it)")
+    check_particle_output(case, origin)
     check_times(case, origin)
     for line in check_resources(case, origin):
         if report is not None:
@@ -211,6 +224,45 @@ def load_case(path: str | Path, overrides: list[str] | None = None,
     return validate_case(apply_overrides(raw, overrides or []), str(path), report)
 
 
+def particle_columns(fields) -> int:
+    """float64 values per particle in a snapshot's report: position (3) and kind (1), then
+    3 for velocity and 1 for each other field."""
+    return 4 + sum(3 if f == "velocity" else 1 for f in fields)
+
+
+def check_snapshot_size(snap: dict, particles: float, end_time: float, origin: str) -> str:
+    """A snapshot travels to the broker in one report (protocol.messages.MAX_RAGGED_BYTES):
+    refuse one that cannot; otherwise say what the snapshots cost on disk."""
+    from protocol.messages import MAX_RAGGED_BYTES
+    columns = particle_columns(snap["fields"])
+    report = 8 * columns * particles
+    if report > MAX_RAGGED_BYTES:
+        raise CaseError(f"{origin}: output.particles: a snapshot of {_about(particles)} "
+                        f"particles with fields {snap['fields']} is {_size(report)} in its "
+                        f"report, over the {_size(MAX_RAGGED_BYTES)} one report carries: name "
+                        f"fewer fields (at least {particle_columns([])} values per particle "
+                        f"remain), or use a larger dp")
+    count = math.floor(snap["rate"] * end_time + 1e-9) + 2   # the first and the last too
+    return (f"; particle snapshots: about {_size(4 * columns * particles)} each in "
+            f"results.h5, {count} of them, about {_size(4 * columns * particles * count)}")
+
+
+def check_particle_output(case: dict, origin: str) -> None:
+    """output.particles: snapshots come from the fluid, so a case writing them needs one,
+    and each field once."""
+    out = case["output"]["particles"]
+    if out["rate"] <= 0:
+        return
+    fluids = [n for n in case["coupling"]["participants"] if case[n].get("node") == "fluid"]
+    if not fluids:
+        raise CaseError(f"{origin}: output.particles.rate = {_g(out['rate'])} Hz needs a fluid "
+                        f"participant (node = \"fluid\"); this case has none")
+    twice = sorted({f for f in out["fields"] if out["fields"].count(f) > 1})
+    if twice:
+        raise CaseError(f"{origin}: output.particles.fields names {', '.join(map(repr, twice))} "
+                        f"more than once")
+
+
 # ---------------------------------------------------------------- what a run can know early
 
 def check_times(case: dict, origin: str) -> None:
@@ -240,6 +292,8 @@ def check_times(case: dict, origin: str) -> None:
             r = section.get(key)
             if isinstance(r, (int, float)) and not isinstance(r, bool) and r > 0:
                 rates.append((f"{name}.{key}", r))
+    if case["output"]["particles"]["rate"] > 0:
+        rates.append(("output.particles.rate", case["output"]["particles"]["rate"]))
     for key, w in windows:
         if w == 0:
             continue
@@ -299,13 +353,15 @@ def _about(x: float) -> str:
 
 
 def _size(b: float) -> str:
-    """310 GiB, 1.07 GiB, 254 MiB, 'more than 1e308 bytes'."""
+    """310 GiB, 1.07 GiB, 254 MiB, 12 KiB, 'more than 1e308 bytes'."""
     if not math.isfinite(b) or b > 1e308:
         return "more than 1e308 bytes"
     gib = b / 2 ** 30
     if gib >= 1:
         return f"{gib:.3g} GiB" if gib < 1000 else f"{_count(gib)} GiB"
-    return f"{b / 2 ** 20:.0f} MiB"
+    if b >= 2 ** 20:
+        return f"{b / 2 ** 20:.0f} MiB"
+    return f"{b / 1024:.0f} KiB"
 
 
 def check_resources(case: dict, origin: str) -> list[str]:
@@ -355,5 +411,9 @@ def check_resources(case: dict, origin: str) -> list[str]:
         line = f"{name}: {made} and {_count(counts['cells'])} cells, needing {needing}; {have}"
         if available is not None and need > available:
             line += "; more than is available now"
+        snap = case["output"]["particles"]
+        if snap["rate"] > 0:
+            line += check_snapshot_size(snap, counts["total"], case["run"]["end_time"],
+                                        origin)
         lines.append(line + "".join(f"; {n}" for n in counts["notes"]))
     return lines

@@ -294,6 +294,10 @@ class Launcher:
         except Exception as e:  # noqa: BLE001 - report, never hide the run's own cause
             print(f"cosim: warning: could not record the run's end in {path}: {e}",
                   file=sys.stderr, flush=True)
+        else:
+            if path.exists():   # the broker could not write the snapshots' time series
+                from .xdmf import write_xdmf_after_run
+                write_xdmf_after_run(path)
         if not (self.out / "status.json").exists() or codes.get("broker", 0) < 0:
             write_status(self.out, state, cause, self._windows_recorded(path),
                          time.monotonic() - self.started)

@@ -58,6 +58,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from protocol.messages import RAGGED
+
 FORMAT_VERSION = 1
 
 COUPLING_COLUMNS = {
@@ -68,6 +70,8 @@ COUPLING_COLUMNS = {
 # Chunks of about 4 KiB (at most 1024 rows): each dataset's first flush allocates one whole
 # chunk, so small chunks keep a run's first rows within a small disk or file size limit.
 CHUNK_BYTES = 4096
+# a snapshot is 1e4-1e6 rows: chunks of 4 KiB would be thousands per snapshot
+RAGGED_CHUNK_BYTES = 256 * 1024
 # Space reserved per flush beyond the new chunks: HDF5's metadata and small-data
 # aggregators (2 KiB blocks each) and a little slack.
 RESERVE_BASE = 8192
@@ -193,6 +197,7 @@ class ResultsWriter:
         self._ds: dict[str, h5py.Dataset] = {}
         self._committed: dict[str, int] = {}
         self._outputs: dict[str, dict[str, tuple]] = {}
+        self._ragged: set[str] = set()        # outputs whose records hold any number of rows
         self._mem = h5py.File(f"results-{os.getpid()}-{next(_names)}.h5", "w", driver="core",
                               backing_store=False, libver="latest")
         try:
@@ -252,9 +257,21 @@ class ResultsWriter:
             self._outputs[name] = {}
             for path, shape in outputs.items():
                 shape = tuple(int(s) for s in shape)
+                if shape[:1] == (RAGGED,):
+                    # a ragged output (particle snapshots): its records' rows follow one
+                    # another, in float32 (visualisation data; 7 digits hold a position
+                    # to a micrometre over 10 m)
+                    shape, dtype, self._ragged = shape[1:], "f4", self._ragged | {path}
+                else:
+                    dtype = "f8"
+                if any(s < 0 for s in shape):
+                    raise ValueError(f"output {path!r}: row shape {shape} has a negative size")
                 row = int(np.prod(shape)) if shape else 1
-                m.create_dataset(path, shape=(0, *shape), maxshape=(None, *shape), dtype="f8",
-                                 chunks=(self._chunk_rows(8 * row), *shape))
+                row_bytes = np.dtype(dtype).itemsize * row
+                rows = (max(1, RAGGED_CHUNK_BYTES // row_bytes) if path in self._ragged
+                        else self._chunk_rows(row_bytes))
+                m.create_dataset(path, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
+                                 chunks=(rows, *shape))
                 self._outputs[name][path] = shape
                 paths.append(path)
         rec = m.create_dataset("committed_rows", data=np.zeros(len(paths), dtype="i8"))
@@ -297,6 +314,11 @@ class ResultsWriter:
         self._chunks = {p: (ds.chunks[0], ds.dtype.itemsize * int(np.prod(ds.chunks)))
                         for p, ds in self._ds.items()}
 
+    @property
+    def ragged(self) -> list[str]:
+        """The declared ragged outputs (particle snapshots)."""
+        return sorted(self._ragged)
+
     @staticmethod
     def _chunk_rows(row_bytes: int) -> int:
         return max(1, min(1024, CHUNK_BYTES // max(1, row_bytes)))
@@ -316,7 +338,7 @@ class ResultsWriter:
         for path, rows in records.items():
             if path not in outputs:
                 raise ValueError(f"{participant!r} reported output {path!r} it never declared")
-            block = np.asarray(rows, dtype=np.float64)
+            block = np.asarray(rows, dtype=np.float32 if path in self._ragged else np.float64)
             if block.shape[1:] != outputs[path]:
                 raise ValueError(f"output {path!r}: rows of shape {block.shape[1:]}, declared "
                                  f"{outputs[path]}")

@@ -14,14 +14,17 @@ Outputs, sampled at the section's probe_rate (Hz), written by the broker to resu
 probes/time [s], probes/<name> (pressure Pa, velocity m/s, elevation m),
 fluid/{time, particles, lost, rho_min, rho_max, v_max, extent_max}, with a wavemaker
 fluid/wavemaker/{position, velocity, force} and, per body, fluid/bodies/<name>/force [3]
-(N: the total the structure receives in that window) and interface_energy [2] (J).
+(N: the total the structure receives in that window) and interface_energy [2] (J); with
+output.particles, particle snapshots particles/{time, count, position, kind, <fields>}.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
+from protocol.messages import RAGGED
 from protocol.participant import CouplingError
 
 from .section import validate_section
@@ -36,6 +39,48 @@ def divergence_hint(bodies) -> str:
     return (f"; next to the coupled bodies {sorted(bodies)} the likely cause is the added-mass "
             f"instability of explicit coupling with a light structure: use coupling.scheme = "
             f"\"serial-implicit\", a smaller window or a denser structure")
+
+
+class Snapshots:
+    """Particle snapshots (output.particles): every particle's position and kind and the
+    fields asked for, at the end of the first window, of the first window at or after each
+    multiple of 1 / rate, and of the last window. Records are ragged (a snapshot has as many
+    rows as particles; particles leaving the domain are removed) and go to the broker in a
+    report of their own (protocol.participant.record)."""
+
+    def __init__(self, rate: float, fields):
+        self.rate, self.fields = float(rate), list(fields)
+
+    @classmethod
+    def from_config(cls, config: dict) -> "Snapshots":
+        snap = (config.get("output") or {}).get("particles") or {}
+        return cls(snap.get("rate", 0.0), snap.get("fields", ()))
+
+    def outputs(self) -> dict:
+        if self.rate <= 0:
+            return {}
+        out = {"particles/time": (), "particles/count": (), "particles/position": (RAGGED, 3),
+               "particles/kind": (RAGGED,)}
+        out.update({f"particles/{f}": (RAGGED, 3) if f == "velocity" else (RAGGED,)
+                    for f in self.fields})
+        return out
+
+    def due(self, t0: float, t1: float, first: bool) -> bool:
+        """Whether the window from t0 to t1 takes a snapshot (the last window is the
+        caller's to add). A function of the window alone, so that an implicit window
+        repeated from its checkpoint decides as the first time."""
+        if self.rate <= 0:
+            return False
+        return first or math.floor(t1 * self.rate + 1e-9) > math.floor(t0 * self.rate + 1e-9)
+
+    def record(self, p, solver) -> None:
+        if self.rate <= 0:
+            return
+        snap = solver.snapshot(self.fields)
+        p.record("particles/time", solver.time)
+        p.record("particles/count", len(snap["kind"]))
+        for k, v in snap.items():
+            p.record(f"particles/{k}", v)
 
 
 class _Body:
@@ -119,6 +164,8 @@ def solve(p, section: dict) -> None:
     for name in body_cfg:
         outputs[f"fluid/bodies/{name}/force"] = (3,)
         outputs[f"fluid/bodies/{name}/interface_energy"] = (2,)
+    snapshots = Snapshots.from_config(p.config)
+    outputs.update(snapshots.outputs())
     p.initialize(bodies={name: None for name in body_cfg}, outputs=outputs)
 
     t0 = time.perf_counter()
@@ -289,7 +336,8 @@ def solve(p, section: dict) -> None:
                 for b in enveloped.values():
                     b.impulse[:] = solver.body_forces(b.name)
                 window = dt
-                if bodies and not last_window and not solver.probes_due_at(t_start + dt):
+                if bodies and not last_window and not solver.probes_due_at(t_start + dt) \
+                        and not snapshots.due(t_start, t_start + dt, p.window == 0):
                     # The loads are known at mid-step: send them, and let the rest of the
                     # step (corrector, checks, binning; GIL released) run while the
                     # structure computes, instead of waiting idle for its answer.
@@ -319,6 +367,8 @@ def solve(p, section: dict) -> None:
                 last_window = window >= p.max_window_size()
                 if solver.probes_due() or last_window:
                     sample()
+                if last_window or snapshots.due(t_start, solver.time, p.window == 0):
+                    snapshots.record(p, solver)
                 p.advance(window)
             else:
                 p.advance(window, meanwhile=finisher)

@@ -58,13 +58,20 @@ class ProtocolError(ValueError):
     """A message was malformed or not what the receiver expected. Nothing was applied."""
 
 
-# Control messages are bounded before they are copied out of Zenoh: a REPORT batches 0.05 s
-# of windows (kilobytes for the repository's cases), so 16 MiB is far above any real one and
-# far below what a flood could use to exhaust the broker's memory.
-MAX_CONTROL_BYTES = 16 * 2 ** 20
 # Data messages carry every body's nodal arrays: 2 x 6 float64 per node, so 64 MiB is about
 # 700,000 interface nodes.
 MAX_DATA_BYTES = 64 * 2 ** 20
+# Control messages are bounded before they are copied out of Zenoh. A REPORT batches 0.05 s
+# of windows (kilobytes), or carries one particle snapshot (output.particles: 9 float64 per
+# particle, 12.5 MB for the 173,675 particles of the 3-D dam break), so the bound is
+# 32 MiB: far below what a flood could use to exhaust the broker's memory.
+MAX_CONTROL_BYTES = 32 * 2 ** 20
+# The largest ragged record (a particle snapshot) a participant may declare: a REPORT keeps
+# 4 MiB for the rows of the windows that travel with it.
+MAX_RAGGED_BYTES = MAX_CONTROL_BYTES - 4 * 2 ** 20
+# The leading dimension of a ragged output's declared shape: its records have any number
+# of rows, which follow one another in the results (participant.initialize).
+RAGGED = -1
 
 
 @dataclass
@@ -254,7 +261,7 @@ _CONTROL_SCHEMA: dict[MsgType, dict[str, tuple[tuple, bool]]] = {
                      "section": (_DICT, False), "run_id": (_STR, False)},
     MsgType.INTERFACE: {"bodies": (_DICT, True), "outputs": (_DICT, True), "pid": (_INT, True)},
     MsgType.START: {"bodies": (_DICT, False), "error": (_STR, False)},
-    MsgType.REPORT: {"windows": (_LIST, True), "pid": (_INT, True)},
+    MsgType.REPORT: {"windows": (_LIST, True), "pid": (_INT, True), "ragged": (_LIST, False)},
     MsgType.DONE: {"time": (_NUM, True), "windows": (_INT, False),
                    "not_converged_windows": (_INT, False), "pid": (_INT, True)},
     MsgType.STOP: {},
@@ -310,10 +317,12 @@ def check_control(msg: Message) -> Message:
                 raise ProtocolError(f"{what}: body {body!r} has node count {n!r}, expected a "
                                     f"positive integer or null")
         for path, shape in meta["outputs"].items():
+            rows = shape[1:] if isinstance(shape, list) and shape[:1] == [RAGGED] else shape
             if not isinstance(shape, list) or not all(
-                    isinstance(d, int) and not isinstance(d, bool) and d >= 1 for d in shape):
+                    isinstance(d, int) and not isinstance(d, bool) and d >= 1 for d in rows):
                 raise ProtocolError(f"{what}: output {path!r} has shape {shape!r}, expected a "
-                                    f"list of positive integers")
+                                    f"list of positive integers (the first may be {RAGGED}: "
+                                    f"ragged)")
     if msg.type == MsgType.REPORT:
         rows = meta["windows"]
         if not rows:
@@ -323,9 +332,14 @@ def check_control(msg: Message) -> Message:
             if j and row["window"] != rows[j - 1]["window"] + 1:
                 raise ProtocolError(f"{what}: windows[{j}] is window {row['window']}, expected "
                                     f"{rows[j - 1]['window'] + 1}")
+        ragged = meta.get("ragged") or []
+        if not all(isinstance(r, str) and r in msg.arrays for r in ragged):
+            raise ProtocolError(f"{what}: field 'ragged' must name arrays of the message, got "
+                                f"{ragged!r}"[:_MAX_TEXT])
         for name, a in msg.arrays.items():
-            # an output may be recorded in some windows only (a probe rate), never more
-            if a.ndim == 0 or a.shape[0] > len(rows):
+            # an output may be recorded in some windows only (a probe rate), never more;
+            # a ragged one's records hold any number of rows each
+            if a.ndim == 0 or (a.shape[0] > len(rows) and name not in ragged):
                 raise ProtocolError(f"{what}: output {name!r} has {a.shape[0] if a.ndim else 0} "
                                     f"rows for {len(rows)} windows")
     if msg.type == MsgType.HEARTBEAT and "phase" in meta and meta["phase"] not in PHASES:

@@ -43,8 +43,8 @@ from . import __version__
 from .acceleration import make_accelerator
 from .data import LOAD_FIELDS, STATE_FIELDS, BodyState, NodalLoads
 from .messages import (FLAG_CONVERGED, FLAG_ITERATE, FLAG_NOT_CONVERGED, MAX_CONTROL_BYTES,
-                       MAX_DATA_BYTES, PROTOCOL_VERSION, Message, MsgType, ProtocolError,
-                       check_control, decode, encode, expect)
+                       MAX_DATA_BYTES, MAX_RAGGED_BYTES, PROTOCOL_VERSION, RAGGED, Message,
+                       MsgType, ProtocolError, check_control, decode, encode, expect)
 from .session import Credentials, Keys, check_name, open_session, session_config
 
 _POLL = 0.05  # s between checks of the abort flag while blocked
@@ -412,20 +412,31 @@ class Participant:
         self._out[body] = arrays
 
     def record(self, path: str, values) -> None:
-        """Output for this window (kept only if the window converges), written by the broker."""
+        """Output for this window (kept only if the window converges), written by the broker.
+        A ragged output (declared with a leading -1) takes any number of rows."""
         if path not in self._outputs:
             raise KeyError(f"{self.name}: output {path!r} was not declared in initialize()")
         a = np.asarray(values, dtype=float)
-        if a.shape != self._outputs[path]:
+        shape = self._outputs[path]
+        if shape[:1] == (RAGGED,):
+            if a.shape[1:] != shape[1:] or a.ndim != len(shape):
+                raise ValueError(f"{self.name}: ragged output {path!r} has shape {a.shape}, "
+                                 f"declared (any, {', '.join(map(str, shape[1:]))})")
+            if a.nbytes > MAX_RAGGED_BYTES:
+                raise ValueError(f"{self.name}: ragged output {path!r} of {a.nbytes} bytes is "
+                                 f"over the {MAX_RAGGED_BYTES} a report carries")
+        elif a.shape != shape:
             raise ValueError(f"{self.name}: output {path!r} has shape {a.shape}, declared "
-                             f"{self._outputs[path]}")
+                             f"{shape}")
         self._records[path] = a
 
     def initialize(self, bodies: dict[str, int | None],
                    outputs: dict[str, tuple] | None = None) -> None:
         """Declare the interface, wait for every participant, exchange the initial data.
         The first participant may give a body's node count as None: it then takes the
-        second's (a fluid builds its envelope from the structure's initial state)."""
+        second's (a fluid builds its envelope from the structure's initial state).
+        outputs: {path: row shape}; a shape starting with RAGGED (-1) declares a ragged
+        output, whose records hold any number of rows (a particle snapshot)."""
         if self.role == "second" and any(n is None for n in bodies.values()):
             raise CouplingError(f"{self.name}: the second participant must give every body's "
                                 f"node count")
@@ -863,7 +874,9 @@ class Participant:
                 "wait_s": wait, "overlap_s": overlap})
             for path, a in self._records.items():
                 self._pending_records.setdefault(path, []).append(a)
-        if time.monotonic() - self._last_report >= self.report_interval and \
+            # a snapshot leaves at once: two of them must never share one message
+            ragged = any(self._outputs[p][:1] == (RAGGED,) for p in self._records)
+        if (ragged or time.monotonic() - self._last_report >= self.report_interval) and \
                 self._broker_listening():   # (else the heartbeat sends them later)
             self._send_reports()
 
@@ -875,9 +888,14 @@ class Participant:
             windows, records = self._pending_windows, self._pending_records
             self._pending_windows, self._pending_records = [], {}
             self._last_report = time.monotonic()
-            arrays = {path: np.stack(rows) for path, rows in records.items()}
+            # fixed-shape rows are stacked, a ragged output's rows follow one another
+            arrays = {path: np.concatenate(rows) if self._outputs[path][:1] == (RAGGED,)
+                      else np.stack(rows) for path, rows in records.items()}
             last = windows[-1]
+            meta = {"windows": windows, "pid": os.getpid()}
+            ragged = [p for p in arrays if self._outputs[p][:1] == (RAGGED,)]
+            if ragged:
+                meta["ragged"] = ragged
             msg = Message(MsgType.REPORT, self.run_id, self.name, "", last["window"],
-                          last["iterations"] - 1, last["time"], last["dt"], 0,
-                          {"windows": windows, "pid": os.getpid()}, arrays)
+                          last["iterations"] - 1, last["time"], last["dt"], 0, meta, arrays)
             self._send(self._to_broker, msg)

@@ -22,6 +22,8 @@ from .section import normalise
 BODY_CLEARANCE = 0.99
 # the piston wavemaker is a body of this name (not listed by body_names())
 WAVEMAKER_BODY = "wavemaker"
+# the particle kinds of a snapshot (results.h5 /particles/kind, docs/results.md)
+SNAPSHOT_KINDS = {"fluid": 0, "wall": 1, "moving": 2, "body": 3}
 
 
 class FluidDivergence(RuntimeError):
@@ -723,6 +725,34 @@ class FluidSolver:
         sel = self.kind[:self.n] == sc.FLUID
         rho = self.S[:self.n, 6][sel]
         return self.b_tait * ((rho / self.rho0) ** 7 - 1.0)
+
+    def snapshot(self, fields=("velocity", "pressure", "density")) -> dict:
+        """Every particle now, in the solver's current order: `position` [n, 3] (internal
+        coordinates, m; y = 0 in 2-D), `kind` [n] (SNAPSHOT_KINDS: 0 fluid, 1 fixed wall,
+        2 moving wall (the wavemaker's piston), 3 body envelope) and the fields asked for:
+        `velocity` [n, 3] (m/s), `pressure` [n] (Pa, Tait, from the density), `density`
+        [n] (kg/m^3)."""
+        n = self.n
+        S, kind = self.S[:n], self.kind[:n]
+        code = np.full(n, SNAPSHOT_KINDS["body"], np.int8)
+        code[kind == sc.FLUID] = SNAPSHOT_KINDS["fluid"]
+        code[kind == sc.BOUND] = SNAPSHOT_KINDS["wall"]
+        if self.wavemaker is not None:
+            sl = self._body_slices[WAVEMAKER_BODY]
+            local = self.ids[:n] - self._body_id0
+            code[(kind == sc.BODY) & (local >= sl.start) & (local < sl.stop)] = \
+                SNAPSHOT_KINDS["moving"]
+        out = {"position": S[:, 0:3].copy(), "kind": code}
+        for f in fields:
+            if f == "velocity":
+                out[f] = S[:, 3:6].copy()
+            elif f == "density":
+                out[f] = S[:, 6].copy()
+            elif f == "pressure":
+                out[f] = self.b_tait * ((S[:, 6] / self.rho0) ** 7 - 1.0)
+            else:
+                raise ValueError(f"snapshot field {f!r}: expected velocity, pressure or density")
+        return out
 
     def total_momentum(self) -> np.ndarray:
         v = self.fluid_velocities()

@@ -459,7 +459,7 @@ def test_malformed_and_oversized_control_messages_are_dropped_and_the_run_goes_o
     assert "dropped a malformed control message" in berr and "field 'windows' is missing" in berr
     assert f"refused a control message of {MAX_CONTROL_BYTES + 1} bytes" in berr
     assert "mass1 dropped a control message" in errs[0] + errs[1]
-    # 400 MiB were sent; what the broker kept is bounded by its queue limit (64 MiB) and
+    # 400 MiB were sent; what the broker kept is bounded by its queue limit (96 MiB) and
     # Zenoh's own buffers, far below the flood.
     assert peak - rss0 < 200 * 1024, (rss0, peak)
     with h5py.File(tmp_path / "results.h5", "r") as f:
