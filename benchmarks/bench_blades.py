@@ -68,10 +68,29 @@ def lattice_x(x: float, dp: float) -> float:
 REUSE = False   # --reuse: analyse a finished run in the runs folder instead of running it
 
 
-def run_case(key: str, out: Path, sets: list[str], timeout: float = 7200.0) -> dict:
+def sweep_with_cosim(key: str, runs: list[list[str]], out: Path) -> list[Path]:
+    """Run a one-setting-at-a-time table through `cosim sweep` (broker.sweep): each run
+    a `cosim run` of its own, in order, on a local Dask cluster; a table started again
+    skips the runs already completed. Returns the runs' folders (analysed afterwards)."""
+    from broker.sweep import load_sweep, run_sweep
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f'case = "{ROOT / "cases" / CASES[key]}"', f'set = ["run.end_time={SWEEP_END}"]']
+    for sets in runs:
+        pairs = [s.split("=", 1) for s in sets]
+        lines += ["[[runs]]", "set = { " + ", ".join(f'"{k}" = {v}' for k, v in pairs) + " }"]
+    path = out / "sweep.toml"
+    path.write_text("\n".join(lines) + "\n")
+    sweep = load_sweep(path, out)
+    run_sweep(sweep, out)
+    return [r.folder for r in sweep.runs]
+
+
+def run_case(key: str, out: Path, sets: list[str], timeout: float = 7200.0,
+             finished: bool = False) -> dict:
+    """Run a case (or, with finished, read a run already made in `out`)."""
     case = ROOT / "cases" / CASES[key]
     status = out / "status.json"
-    if REUSE and status.exists():
+    if (REUSE or finished) and status.exists():
         st = json.loads(status.read_text())
         rc, wall = (0 if st["state"] == "completed" else 1), float(st["wall_s"])
         err = [f"error: {st['cause']}"] if st.get("cause") else []
@@ -553,9 +572,11 @@ def main(argv=None) -> int:
         if a.no_sweep or key not in a.sweeps:
             continue
         sweeps[key] = []
-        for i, (name, s) in enumerate(table):
-            sets = dp_sets(key, float(s[3:])) if isinstance(s, str) else s
-            r = run_case(key, runs_dir / f"{tag}{i}", [f"run.end_time={SWEEP_END}"] + sets)
+        table_sets = [(name, dp_sets(key, float(s[3:])) if isinstance(s, str) else s)
+                      for name, s in table]
+        folders = sweep_with_cosim(key, [sets for _, sets in table_sets], runs_dir / tag)
+        for (name, sets), folder in zip(table_sets, folders):
+            r = run_case(key, folder, [f"run.end_time={SWEEP_END}"] + sets, finished=True)
             r = first_wave(analyse(r, key), key)
             r.pop("_series", None)
             print(name, {k: v for k, v in r.items() if not k.startswith("_")}, flush=True)
@@ -578,3 +599,22 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# ---------------------------------------------------------------- metrics for cosim sweep
+
+def morison_l20_vs_paper(run_dir) -> dict:
+    """A `cosim sweep` metric (benchmarks/sweeps/blade_front_m20.toml) of a run of
+    cases/blade_waves_2d_morison_l20.toml: the tip's forward and backward excursion and
+    sway (m) and Fx max / min (N) over the last whole periods after 8 s, and `error`, the
+    mean of |run - paper| / paper over the three excursions (El Rahi et al. 2023: 10.2,
+    7.1 and 17.4 cm). A run shorter than 10 s has no whole period to analyse."""
+    r = analyse({"out": str(run_dir)}, "m20")
+    if not r.get("analysed"):
+        raise ValueError(f"no whole wave period after 8 s (the run reached "
+                         f"{r.get('t_reached', 0.0):.2f} s; it needs at least 10 s)")
+    P = PAPER["m20"]
+    out = {k: r[k] for k in ("forward", "backward", "sway", "fx_max", "fx_min")}
+    out["error"] = float(np.mean([abs(r[k] - P[k]) / P[k]
+                                  for k in ("forward", "backward", "sway")]))
+    return out

@@ -6,6 +6,9 @@
     cosim check CASE [--set ...]                          validate a case and print it
     cosim keys                                            document every case key
     cosim plot RUN_DIR [--out DIR]                        PNG figures of RUN_DIR/results.h5
+    cosim animate RUN_DIR [--field F] [--out FILE]        video of the particle snapshots
+    cosim xdmf RUN_DIR                                    RUN_DIR/results.xdmf again
+    cosim sweep SWEEP.toml --out DIR [--scheduler ADDR]   many runs on Dask, table, Pareto plot
 
 Exit status: 0 success, 1 run failure, 2 bad command line or case, 130 interrupted.
 """
@@ -76,6 +79,38 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("keys", help="list every case key with its type, unit and default")
 
+    sw = sub.add_parser("sweep", help="many runs of one case (a grid or list of --set "
+                        "overrides) on Dask, with a table and a Pareto plot of wall time "
+                        "against error")
+    sw.add_argument("sweep", help="sweep file (TOML; see docs/sweep.md)")
+    sw.add_argument("--out", required=True, help="folder for the runs (run-NNN), sweep.csv, "
+                    "sweep.md and pareto.png; a sweep started again skips completed runs")
+    sw.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler "
+                    "(e.g. tcp://10.0.0.5:8786); default: a local cluster")
+    sw.add_argument("--workers", type=int, default=1, help="local cluster: runs at a time "
+                    "(default 1: a run uses every core, and runs sharing cores would not "
+                    "measure their settings' wall time)")
+
+    an = sub.add_parser("animate", help="a video of a run's particle snapshots (and the "
+                        "bodies' postures over one wave period)")
+    an.add_argument("run_dir", help="the run's output directory (holding results.h5)")
+    an.add_argument("--field", choices=("velocity", "pressure", "density", "kind"),
+                    help="colour of the fluid particles (default velocity, as speed)")
+    an.add_argument("--out", help="video file (default RUN_DIR/plots/particles_<field>.mp4; "
+                    ".gif for a GIF)")
+    an.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    an.add_argument("--period", type=float, help="wave period for the posture figure, s "
+                    "(default: the case's wavemaker period)")
+    an.add_argument("--no-postures", action="store_true", help="the video only")
+    an.add_argument("--xlim", type=float, nargs=2, metavar=("X0", "X1"),
+                    help="the view along x, m (default: every particle)")
+    an.add_argument("--zlim", type=float, nargs=2, metavar=("Z0", "Z1"),
+                    help="the view along z, m (default: every particle)")
+
+    xd = sub.add_parser("xdmf", help="write RUN_DIR/results.xdmf again (ParaView's view of "
+                        "the particle snapshots)")
+    xd.add_argument("run_dir", help="the run's output directory (holding results.h5)")
+
     plot = sub.add_parser("plot", help="draw PNG figures of a run's results.h5 (bodies' tip "
                           "path and force, probes)")
     plot.add_argument("run_dir", help="the run's output directory (holding results.h5)")
@@ -104,6 +139,14 @@ def _dispatch(args, argv) -> int:
     if args.command == "plot":
         from .plot import main as plot_main
         return plot_main(args)
+    if args.command == "sweep":
+        from .sweep import main as sweep_main
+        return sweep_main(args)
+    if args.command == "animate":
+        from .animate import main as animate_main
+        return animate_main(args)
+    if args.command == "xdmf":
+        return _xdmf(args)
     if args.command == "keys":
         from .case import FIXED, NODE_MODULES
         for name, table in FIXED.items():
@@ -124,6 +167,27 @@ def _dispatch(args, argv) -> int:
         from .launcher import run
         return run(args.case, case, args.set, args.out, overwrite=args.overwrite)
     raise AssertionError(args.command)
+
+
+def _xdmf(args) -> int:
+    from .results import ResultsFileError
+    from .xdmf import write_xdmf
+    path = Path(args.run_dir) / "results.h5"
+    if not path.is_file():
+        print(f"cosim: error: no results.h5 in {args.run_dir!r} (is it the --out directory of "
+              f"a cosim run?)", file=sys.stderr)
+        return 2
+    try:
+        written = write_xdmf(path)
+    except (OSError, ResultsFileError) as e:
+        print(f"cosim: error: {path}: {e}", file=sys.stderr)
+        return 1
+    if written is None:
+        print(f"cosim: error: {path} holds no particle snapshots (run with "
+              f"--set 'output.particles={{rate = 20.0}}')", file=sys.stderr)
+        return 2
+    print(written)
+    return 0
 
 
 def _broker(args, argv) -> int:

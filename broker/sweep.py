@@ -1,0 +1,425 @@
+"""`cosim sweep SWEEP.toml --out DIR`: many `cosim run`s of one case, scheduled on Dask.
+
+A sweep file names a case, the overrides common to every run, and the runs: a grid (every
+combination of the listed values) and/or a list. Each run is a separate `cosim run` (its
+own broker, participants, Zenoh router and port) into its own folder DIR/run-NNN, as a
+task on Dask's distributed scheduler: a local cluster by default, or an existing one
+(`--scheduler ADDRESS`, whose workers must see the case and DIR at the same paths). After
+each run the sweep's metric functions (a Python path "module:function", called with the
+run's folder, returning a number or a table of numbers) measure it. DIR/sweep.csv and
+DIR/sweep.md hold one row per run (its overrides, status, wall time, metrics, the cause
+of a failure), DIR/pareto.png the wall time against the error metric.
+
+    case = "../cases/dam_break_2d.toml"     # relative to the sweep file
+    set = ["run.end_time=0.5"]               # every run
+    error = "front_error"                    # the metric plotted against wall time
+    [grid]                                   # every combination, in the order given
+    "fluid.dp" = [0.04, 0.02]
+    [[runs]]                                 # and/or a list of runs
+    set = { "fluid.dp" = 0.01, "fluid.cfl" = 0.1 }
+    [metrics]
+    front_error = "examples.sweep_metrics:dam_break_front_error"
+
+A run that fails is recorded with its cause and the sweep goes on. A sweep started again
+with the same DIR skips the runs already completed with the same overrides (the file
+DIR/run-NNN/sweep-run.json says which). Runs never share a folder, and each picks its own
+free port (network.port is refused in a sweep).
+"""
+from __future__ import annotations
+
+import csv
+import importlib
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from itertools import product
+from pathlib import Path
+
+from protocol.schema import CaseError
+
+RUN_RECORD = "sweep-run.json"
+
+
+class SweepError(Exception):
+    """A sweep file or folder that cannot be used; the message says why."""
+
+
+@dataclass
+class SweepRun:
+    index: int
+    overrides: dict                 # dotted key -> value (TOML value)
+    folder: Path
+    status: str = "pending"         # pending, completed, failed, skipped
+    wall_s: float | None = None
+    metrics: dict = field(default_factory=dict)
+    cause: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.folder.name
+
+    def sets(self, common: list[str]) -> list[str]:
+        return common + [f"{k}={_toml_value(v)}" for k, v in self.overrides.items()]
+
+
+@dataclass
+class Sweep:
+    path: Path
+    case: Path
+    common: list[str]
+    runs: list[SweepRun]
+    metrics: dict                   # name -> "module:function"
+    error: str | None
+    keys: list[str]                 # every override key, in order of appearance
+
+
+def _toml_value(v) -> str:
+    """A value as `--set` reads it (TOML)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise SweepError(f"cannot pass {v!r} to --set")
+
+
+def load_sweep(path, out_dir) -> Sweep:
+    """Read and check a sweep file; validate every run's case (nothing starts on a bad one)."""
+    path = Path(path)
+    where = str(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SweepError(f"sweep file {where!r} not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"{where}: not valid TOML: {e}") from None
+    known = {"case", "set", "grid", "runs", "metrics", "error"}
+    extra = sorted(set(raw) - known)
+    if extra:
+        raise SweepError(f"{where}: unknown key {extra[0]!r}; expected one of: "
+                         f"{', '.join(sorted(known))}")
+    if not isinstance(raw.get("case"), str):
+        raise SweepError(f"{where}: missing required key 'case' (the case file, relative to "
+                         f"the sweep file)")
+    case = (path.parent / raw["case"]).resolve()
+    if not case.is_file():
+        raise SweepError(f"{where}: case = {raw['case']!r}: no such file ({case})")
+    common = raw.get("set", [])
+    if not isinstance(common, list) or not all(isinstance(s, str) and "=" in s for s in common):
+        raise SweepError(f"{where}: set must be a list of \"KEY=VALUE\" strings, got {common!r}")
+    grid = raw.get("grid", {})
+    if not isinstance(grid, dict):
+        raise SweepError(f"{where}: [grid] must be a table of KEY = [values]")
+    for k, vs in grid.items():
+        if not isinstance(vs, list) or not vs:
+            raise SweepError(f"{where}: grid.{k!r} must be a non-empty list of values, got "
+                             f"{vs!r}")
+    listed = raw.get("runs", [])
+    if not isinstance(listed, list) or not all(isinstance(r, dict) for r in listed):
+        raise SweepError(f"{where}: runs must be an array of tables ([[runs]] with set = "
+                         f"{{ KEY = VALUE }})")
+    combos = [dict(zip(grid, vs)) for vs in product(*grid.values())] if grid else []
+    for j, r in enumerate(listed):
+        if set(r) - {"set"} or not isinstance(r.get("set"), dict):
+            raise SweepError(f"{where}: runs[{j}] must hold one key, set = {{ KEY = VALUE }}, "
+                             f"got {sorted(r)}")
+        combos.append(dict(r["set"]))
+    if not combos:
+        raise SweepError(f"{where}: no runs: give a [grid] or [[runs]]")
+    metrics = raw.get("metrics", {})
+    if not isinstance(metrics, dict) or not all(
+            isinstance(v, str) and ":" in v for v in metrics.values()):
+        raise SweepError(f"{where}: [metrics] must map names to \"module:function\" strings")
+    for name, spec in metrics.items():
+        resolve_metric(spec, f"{where}: metrics.{name}")
+    error = raw.get("error")
+    if error is None and metrics:
+        error = next(iter(metrics))
+    # a metric returning a table of numbers makes columns name.key: either may be the error
+    if error is not None and error not in metrics and error.partition(".")[0] not in metrics:
+        raise SweepError(f"{where}: error = {error!r} is not one of the metrics "
+                         f"({', '.join(metrics) or 'none'}, or NAME.KEY of one that returns "
+                         f"a table)")
+    keys = []
+    for c in combos:
+        keys += [k for k in c if k not in keys]
+    for k in keys + [s.split("=", 1)[0].strip() for s in common]:
+        if k.startswith("network.port"):
+            raise SweepError(f"{where}: {k}: every run of a sweep picks its own free port; "
+                             f"remove it")
+    out_dir = Path(out_dir)
+    runs = [SweepRun(i, c, out_dir / f"run-{i:03d}") for i, c in enumerate(combos)]
+    seen = {}
+    for r in runs:
+        key = json.dumps(r.sets(common))
+        if key in seen:
+            raise SweepError(f"{where}: {r.name} repeats the overrides of {seen[key]}: "
+                             f"{r.overrides}")
+        seen[key] = r.name
+    from .case import load_case
+    for r in runs:
+        try:
+            case_dict = load_case(case, r.sets(common), report=None)
+        except CaseError as e:
+            raise SweepError(f"{where}: {r.name} ({_describe(r.overrides)}): {e}") from None
+        if case_dict["network"]["port"]:
+            raise SweepError(f"{where}: the case sets network.port = "
+                             f"{case_dict['network']['port']}: every run of a sweep picks its "
+                             f"own free port; set network.port=0")
+    return Sweep(path, case, common, runs, metrics, error, keys)
+
+
+def _describe(overrides: dict) -> str:
+    return ", ".join(f"{k}={_toml_value(v)}" for k, v in overrides.items()) or "no overrides"
+
+
+def resolve_metric(spec: str, where: str):
+    """The function of "module:function", imported as `python -m` would find it: from the
+    working directory first (the installed `cosim` script's sys.path lacks it)."""
+    module, _, name = spec.partition(":")
+    cwd = os.getcwd()
+    if not any(os.path.abspath(p or os.curdir) == cwd for p in sys.path):
+        sys.path.insert(0, cwd)
+    try:
+        fn = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as e:
+        raise SweepError(f"{where} = {spec!r}: cannot import it ({type(e).__name__}: {e}); "
+                         f"the module must be importable from the folder cosim runs in") \
+            from None
+    if not callable(fn):
+        raise SweepError(f"{where} = {spec!r} is not a function")
+    return fn
+
+
+def measure(run_dir: Path, metrics: dict) -> tuple[dict, str]:
+    """The run's metrics: {name: number} (a function may return a table of numbers, named
+    name.key); a metric that fails is NaN and its error is returned as the cause."""
+    values, causes = {}, []
+    for name, spec in metrics.items():
+        try:
+            v = resolve_metric(spec, f"metrics.{name}")(Path(run_dir))
+            items = v.items() if isinstance(v, dict) else [(None, v)]
+            for key, x in items:
+                values[name if key is None else f"{name}.{key}"] = float(x)
+        except Exception as e:  # noqa: BLE001 - one metric must not lose the others
+            values[name] = math.nan
+            causes.append(f"metric {name} failed: {type(e).__name__}: {e}")
+    return values, "; ".join(causes)
+
+
+def run_one(case: str, sets: list[str], folder: str, overrides: dict, metrics: dict) -> dict:
+    """One run of a sweep, on a Dask worker: `cosim run` in a process of its own, then its
+    metrics. Never raises (a failure is a result, not a retry)."""
+    folder = Path(folder)
+    start = time.monotonic()
+    cmd = [sys.executable, "-m", "broker.cli", "run", case, "--out", str(folder), "--overwrite",
+           *[a for s in sets for a in ("--set", s)]]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as e:
+        return {"status": "failed", "cause": f"cannot start cosim run: {e}", "wall_s": None}
+    elapsed = time.monotonic() - start
+    try:
+        status = json.loads((folder / "status.json").read_text())
+    except (OSError, ValueError):
+        status = {}
+    wall = status.get("wall_s", elapsed)
+    if proc.returncode != 0 or status.get("state") != "completed":
+        lines = [ln for ln in proc.stderr.splitlines() if "error" in ln] or \
+            proc.stderr.strip().splitlines()[-1:]
+        cause = status.get("cause") or (lines[-1] if lines else f"exit status {proc.returncode}")
+        return {"status": "failed", "cause": cause.removeprefix("cosim: error: "),
+                "wall_s": wall}
+    values, cause = measure(folder, metrics)
+    record = {"sets": sets, "overrides": overrides, "status": "completed", "wall_s": wall,
+              "metrics": values, "cause": cause}
+    (folder / RUN_RECORD).write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def _finished(run: SweepRun, sets: list[str]) -> dict | None:
+    """The record of a run completed earlier with the same overrides, else None. A folder
+    made with other overrides is refused: its results would be taken for this run's."""
+    path = run.folder / RUN_RECORD
+    if not path.is_file():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except ValueError:
+        return None
+    if rec.get("sets") != sets:
+        raise SweepError(f"{run.folder} holds a run made with other overrides "
+                         f"({rec.get('sets')}); give the sweep a new --out")
+    return rec if rec.get("status") == "completed" else None
+
+
+def run_sweep(sweep: Sweep, out_dir, scheduler: str | None = None, workers: int = 1,
+              echo=print) -> list[SweepRun]:
+    """Run every run not yet completed; write the tables and the plot; return the runs."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    todo = []
+    for r in sweep.runs:
+        rec = _finished(r, r.sets(sweep.common))
+        if rec is not None:
+            r.status, r.wall_s, r.metrics, r.cause = "skipped", rec["wall_s"], rec["metrics"], \
+                rec.get("cause", "")
+        else:
+            todo.append(r)
+    done = len(sweep.runs) - len(todo)
+    total = len(sweep.runs)
+    if done:
+        echo(f"cosim: sweep: {done} of {total} runs already completed in {out_dir}, skipped")
+    if todo:
+        from dask.distributed import Client, LocalCluster, as_completed
+        if scheduler:
+            client = Client(scheduler)
+            cluster = None
+            where = f"the scheduler at {scheduler}"
+        else:
+            # threads suffice: each task waits on a `cosim run` process of its own
+            cluster = LocalCluster(n_workers=1, threads_per_worker=workers, processes=False,
+                                   dashboard_address=None)
+            client = Client(cluster)
+            where = f"a local Dask cluster ({workers} at a time)"
+        echo(f"cosim: sweep: {len(todo)} runs of {sweep.case.name} on {where}")
+        started = time.monotonic()
+        try:
+            futures = {client.submit(run_one, str(sweep.case), r.sets(sweep.common),
+                                     str(r.folder), r.overrides, sweep.metrics,
+                                     key=f"cosim-run-{out_dir.name}-{r.name}-{time.time_ns()}",
+                                     pure=False): r for r in todo}
+            for fut in as_completed(futures):
+                r = futures[fut]
+                try:
+                    res = fut.result()
+                except Exception as e:  # noqa: BLE001 - a worker lost: the run failed
+                    res = {"status": "failed", "cause": f"the Dask task failed: "
+                                                        f"{type(e).__name__}: {e}"}
+                r.status, r.wall_s = res["status"], res.get("wall_s")
+                r.metrics, r.cause = res.get("metrics", {}), res.get("cause", "")
+                done += 1
+                shown = ", ".join(f"{k} = {v:.4g}" for k, v in r.metrics.items())
+                wall = f" in {r.wall_s:.1f} s" if r.wall_s is not None else ""
+                echo(f"  [{done}/{total}] {r.name} ({_describe(r.overrides)}): {r.status}"
+                     f"{wall}" + (f"; {shown}" if shown else "")
+                     + (f"; {r.cause}" if r.cause else "")
+                     + f"  (sweep {time.monotonic() - started:.0f} s)")
+                write_tables(sweep, out_dir)   # a sweep cut short keeps what it has
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    write_tables(sweep, out_dir)
+    plot = plot_pareto(sweep, out_dir)
+    failed = sum(r.status == "failed" for r in sweep.runs)
+    echo(f"cosim: sweep: {total - failed} of {total} runs completed"
+         + (f", {failed} failed (causes in sweep.md)" if failed else "")
+         + f"; {out_dir / 'sweep.md'}" + (f", {plot}" if plot else ""))
+    return sweep.runs
+
+
+def _columns(sweep: Sweep) -> list[str]:
+    names = []
+    for r in sweep.runs:
+        names += [k for k in r.metrics if k not in names]
+    return names
+
+
+def write_tables(sweep: Sweep, out_dir: Path) -> None:
+    metrics = _columns(sweep)
+    header = ["run", *sweep.keys, "status", "wall_s", *metrics, "cause"]
+    rows = []
+    for r in sweep.runs:
+        rows.append([r.name, *[_toml_value(r.overrides[k]) if k in r.overrides else ""
+                               for k in sweep.keys],
+                     "completed" if r.status == "skipped" else r.status,
+                     "" if r.wall_s is None else f"{r.wall_s:.2f}",
+                     *[_num(r.metrics.get(m)) for m in metrics], r.cause])
+    tmp = out_dir / "sweep.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    tmp.replace(out_dir / "sweep.csv")
+    md = [f"# Sweep {sweep.path.name}: {sweep.case.name}", "",
+          f"Common overrides: {', '.join(f'`{s}`' for s in sweep.common) or 'none'}. Wall "
+          f"time: the run's own (status.json), s.", "",
+          "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    md += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
+    (out_dir / "sweep.md").write_text("\n".join(md) + "\n")
+
+
+def _num(x) -> str:
+    return "" if x is None else f"{x:.6g}"
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats on both wall time and error."""
+    front = []
+    for i, (t, e) in enumerate(points):
+        if not any((t2 <= t and e2 <= e) and (t2 < t or e2 < e) for t2, e2 in points):
+            front.append(i)
+    return sorted(front, key=lambda i: points[i][0])
+
+
+def plot_pareto(sweep: Sweep, out_dir: Path) -> Path | None:
+    if sweep.error is None:
+        return None
+    ok = [r for r in sweep.runs if r.status in ("completed", "skipped") and r.wall_s
+          and math.isfinite(r.metrics.get(sweep.error, math.nan))]
+    if not ok:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    pts = [(r.wall_s, r.metrics[sweep.error]) for r in ok]
+    front = pareto_front(pts)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.scatter(*zip(*pts), color="0.5", zorder=2, label="runs")
+    ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "o-", color="C3",
+            zorder=3, label="Pareto front")
+    for r, (t, e) in zip(ok, pts):
+        ax.annotate(_describe(r.overrides), (t, e), fontsize=7, xytext=(4, 4),
+                    textcoords="offset points")
+    ts, es = [p[0] for p in pts], [p[1] for p in pts]
+    if max(ts) > 10 * min(ts):
+        ax.set_xscale("log")
+    if min(es) > 0 and max(es) > 10 * min(es):
+        ax.set_yscale("log")
+    ax.set_xlabel("wall time of the run [s]")
+    ax.set_ylabel(sweep.error)
+    ax.set_title(f"{sweep.path.name}: {sweep.case.name}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out_dir / "pareto.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(args) -> int:
+    if args.workers < 1:
+        print(f"cosim: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
+        return 2
+    try:
+        sweep = load_sweep(args.sweep, args.out)
+        runs = run_sweep(sweep, args.out, scheduler=args.scheduler, workers=args.workers)
+    except SweepError as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:   # a scheduler that does not answer, a folder that cannot be made
+        print(f"cosim: error: sweep: {e}", file=sys.stderr)
+        return 1
+    return 1 if any(r.status == "failed" for r in runs) else 0

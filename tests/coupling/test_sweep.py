@@ -1,0 +1,114 @@
+"""`cosim sweep`: real `cosim run`s scheduled on a real Dask local cluster."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from broker.sweep import SweepError, load_sweep, pareto_front
+
+ROOT = Path(__file__).resolve().parents[2]
+DAM = ROOT / "cases" / "dam_break_2d.toml"
+
+
+def _sweep_file(tmp_path, body: str, name="sweep.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(f'case = "{DAM}"\n' + body)
+    return p
+
+
+def _cosim(*args):
+    return subprocess.run([sys.executable, "-m", "broker.cli", *args], cwd=ROOT,
+                          capture_output=True, text=True)
+
+
+def test_a_sweep_runs_each_setting_records_failures_and_skips_what_is_done(tmp_path):
+    """Three short dam breaks: two resolutions and one that fails (a CFL of 5 makes the
+    fluid diverge); a metric from a Python path; then the same sweep again."""
+    sweep = _sweep_file(tmp_path, """
+set = ["run.end_time=0.02"]
+error = "front_error"
+[grid]
+"fluid.dp" = [0.05, 0.04]
+[[runs]]
+set = { "fluid.dp" = 0.05, "fluid.cfl" = 5.0 }
+[metrics]
+front = "tests.coupling.sweep_metrics:front"
+front_error = "tests.coupling.sweep_metrics:front_error"
+""")
+    out = tmp_path / "out"
+    proc = _cosim("sweep", str(sweep), "--out", str(out), "--workers", "2")
+    assert proc.returncode == 1, proc.stdout + proc.stderr    # one run failed
+    assert "Traceback" not in proc.stderr
+    lines = proc.stdout
+    assert "[3/3]" in lines and "2 of 3 runs completed, 1 failed" in lines
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert [r["run"] for r in rows] == ["run-000", "run-001", "run-002"]
+    assert [r["fluid.dp"] for r in rows] == ["0.05", "0.04", "0.05"]
+    assert [r["fluid.cfl"] for r in rows] == ["", "", "5.0"]
+    assert [r["status"] for r in rows] == ["completed", "completed", "failed"]
+    assert "diverged" in rows[2]["cause"] or "unstable" in rows[2]["cause"], rows[2]["cause"]
+    # each run in its own folder, with its own results; the metric read them
+    for r, dp in zip(rows[:2], (0.05, 0.04)):
+        status = json.loads((out / r["run"] / "status.json").read_text())
+        assert status["state"] == "completed"
+        assert float(r["wall_s"]) == pytest.approx(status["wall_s"], abs=0.01)
+        import h5py
+        with h5py.File(out / r["run"] / "results.h5", "r") as f:
+            assert json.loads(f["manifest"].attrs["case"])["fluid"]["dp"] == dp
+            assert float(r["front"]) == pytest.approx(f["fluid/extent_max"][-1, 0], rel=1e-6)
+    assert (out / "sweep.md").read_text().count("| run-00") == 3
+    assert (out / "pareto.png").stat().st_size > 1000
+    # again: the completed runs are skipped, the failed one is run again (and fails again)
+    again = _cosim("sweep", str(sweep), "--out", str(out))
+    assert "2 of 3 runs already completed" in again.stdout, again.stdout + again.stderr
+    assert "[3/3] run-002" in again.stdout and "run-000 (" not in again.stdout
+
+
+def test_pareto_front_keeps_the_runs_nothing_beats():
+    pts = [(10.0, 0.3), (20.0, 0.1), (15.0, 0.35), (40.0, 0.1), (5.0, 0.5)]
+    assert pareto_front(pts) == [4, 0, 1]
+
+
+@pytest.mark.parametrize("body, message", [
+    ("", "no runs: give a [grid] or [[runs]]"),
+    ('[grid]\n"fluid.dp" = []\n', "grid.'fluid.dp' must be a non-empty list"),
+    ('[grid]\n"fluid.dpp" = [0.05]\n', "run-000 (fluid.dpp=0.05): "),
+    ('[grid]\n"network.port" = [7447]\n', "network.port: every run of a sweep picks its own"),
+    ('[grid]\n"fluid.dp" = [0.05]\n[metrics]\ne = "no_such_module:f"\n',
+     "metrics.e = 'no_such_module:f': cannot import it"),
+    ('error = "e"\n[grid]\n"fluid.dp" = [0.05]\n', "error = 'e' is not one of the metrics"),
+    ('[grid]\n"fluid.dp" = [0.05]\n[[runs]]\nset = { "fluid.dp" = 0.05 }\n',
+     "run-001 repeats the overrides of run-000"),
+    ('runs = 3\n', "runs must be an array of tables"),
+    ('sets = []\n', "unknown key 'sets'"),
+])
+def test_bad_sweep_files_are_refused_before_any_run(tmp_path, body, message):
+    with pytest.raises(SweepError) as e:
+        load_sweep(_sweep_file(tmp_path, body), tmp_path / "out")
+    assert message in str(e.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_sweep_command_lines_give_one_line(tmp_path):
+    proc = _cosim("sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "sweep file" in proc.stderr and "not found" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    sweep = _sweep_file(tmp_path, '[grid]\n"fluid.dp" = [0.05]\n')
+    proc = _cosim("sweep", str(sweep), "--out", str(tmp_path / "o"), "--workers", "0")
+    assert proc.returncode == 2 and "--workers must be at least 1" in proc.stderr
+
+
+def test_a_folder_made_with_other_overrides_is_not_taken_for_a_run(tmp_path):
+    out = tmp_path / "out"
+    (out / "run-000").mkdir(parents=True)
+    (out / "run-000" / "sweep-run.json").write_text(json.dumps(
+        {"sets": ["fluid.dp=0.02"], "status": "completed", "wall_s": 1.0, "metrics": {}}))
+    sweep = load_sweep(_sweep_file(tmp_path, '[grid]\n"fluid.dp" = [0.05]\n'), out)
+    from broker.sweep import run_sweep
+    with pytest.raises(SweepError, match="holds a run made with other overrides"):
+        run_sweep(sweep, out, echo=lambda *a: None)
