@@ -72,15 +72,8 @@ def sweep_with_cosim(key: str, runs: list[list[str]], out: Path) -> list[Path]:
     """Run a one-setting-at-a-time table through `cosim sweep` (broker.sweep): each run
     a `cosim run` of its own, in order, on a local Dask cluster; a table started again
     skips the runs already completed. Returns the runs' folders (analysed afterwards)."""
-    from broker.sweep import load_sweep, run_sweep
-    out.mkdir(parents=True, exist_ok=True)
-    lines = [f'case = "{ROOT / "cases" / CASES[key]}"', f'set = ["run.end_time={SWEEP_END}"]']
-    for sets in runs:
-        pairs = [s.split("=", 1) for s in sets]
-        lines += ["[[runs]]", "set = { " + ", ".join(f'"{k}" = {v}' for k, v in pairs) + " }"]
-    path = out / "sweep.toml"
-    path.write_text("\n".join(lines) + "\n")
-    sweep = load_sweep(path, out)
+    from broker.sweep import run_sweep, sweep_of
+    sweep = sweep_of(ROOT / "cases" / CASES[key], [f"run.end_time={SWEEP_END}"], runs, out)
     run_sweep(sweep, out)
     return [r.folder for r in sweep.runs]
 

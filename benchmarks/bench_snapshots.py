@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 import h5py
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "cases" / "blade_waves_2d_morison_l20.toml"

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -45,16 +44,18 @@ D, T, H = 0.3, 2.0, 0.078
 X_REFL = (2.0, 2.326, 2.880)
 
 
-def run_case(dp: float, end: float, out: Path, threads: int) -> dict:
-    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
-    args = [sys.executable, "-m", "broker.cli", "run", str(CASE), "--out", str(out),
-            "--set", f"fluid.dp={dp}", "--set", f"run.end_time={end}"]
-    t0 = time.perf_counter()
-    proc = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise SystemExit(f"cosim run failed (dp = {dp}):\n{proc.stderr[-3000:]}")
-    return {"wall_s_client": wall}
+def run_cases(dps: list[float], end: float, out: Path, threads: int) -> list[Path]:
+    """The resolutions through `cosim sweep` (broker.sweep: a `cosim run` each, one at a
+    time; a sweep started again skips the runs already completed); their folders."""
+    from broker.sweep import run_sweep, sweep_of
+    os.environ["NUMBA_NUM_THREADS"] = str(threads)   # inherited by every run's processes
+    sweep = sweep_of(CASE, [f"run.end_time={end}"], [[f"fluid.dp={dp}"] for dp in dps], out)
+    runs = run_sweep(sweep, out)
+    failed = [r for r in runs if r.status == "failed"]
+    if failed:
+        raise SystemExit("cosim run failed: " + "; ".join(
+            f"{r.name} ({r.overrides}): {r.cause}" for r in failed))
+    return [r.folder for r in runs]
 
 
 def run_in_process(dp: float, end: float, out: Path) -> dict:
@@ -229,12 +230,14 @@ def main():
     if a.reuse:
         rows = [analyse(out, a.steady) for out in a.reuse]
     else:
-        for dp in a.dp:
-            out = a.runs / f"dp{dp}{'_inproc' if a.in_process else ''}"
-            if a.in_process:
-                run_in_process(dp, a.end_time, out)
-            else:
-                run_case(dp, a.end_time, out, a.threads)
+        if a.in_process:
+            outs = []
+            for dp in a.dp:
+                outs.append(a.runs / f"dp{dp}_inproc")
+                run_in_process(dp, a.end_time, outs[-1])
+        else:
+            outs = run_cases(a.dp, a.end_time, a.runs / f"sweep-{a.end_time:g}s", a.threads)
+        for out in outs:
             rows.append(analyse(out, a.steady))
             print(json.dumps(rows[-1], default=float), flush=True)
     rows.sort(key=lambda r: -r["dp"])

@@ -179,6 +179,32 @@ def load_sweep(path, out_dir) -> Sweep:
     return Sweep(path, case, common, runs, metrics, error, keys)
 
 
+def sweep_of(case, common: list[str], runs: list[list[str]], out_dir,
+             metrics: dict | None = None, error: str | None = None) -> Sweep:
+    """A sweep made in code (a benchmark's table of settings) rather than from a file:
+    each run a list of "KEY=VALUE" overrides (values as --set reads them); checked as
+    load_sweep checks a file."""
+    from .case import parse_override
+    lines = [f"case = {json.dumps(str(Path(case).resolve()))}",
+             f"set = {json.dumps(list(common))}"]
+    if error:
+        lines.append(f"error = {json.dumps(error)}")
+    for sets in runs:
+        pairs = []
+        for text in sets:
+            path, value = parse_override(text)
+            pairs.append(f"{json.dumps('.'.join(path))} = {_toml_value(value)}")
+        lines += ["[[runs]]", "set = { " + ", ".join(pairs) + " }"]
+    if metrics:
+        lines.append("[metrics]")
+        lines += [f"{json.dumps(k)} = {json.dumps(v)}" for k, v in metrics.items()]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "sweep.toml"      # kept: what was run, for a later `cosim sweep`
+    path.write_text("\n".join(lines) + "\n")
+    return load_sweep(path, out_dir)
+
+
 def _describe(overrides: dict) -> str:
     return ", ".join(f"{k}={_toml_value(v)}" for k, v in overrides.items()) or "no overrides"
 

@@ -112,3 +112,17 @@ def test_a_folder_made_with_other_overrides_is_not_taken_for_a_run(tmp_path):
     from broker.sweep import run_sweep
     with pytest.raises(SweepError, match="holds a run made with other overrides"):
         run_sweep(sweep, out, echo=lambda *a: None)
+
+
+def test_a_sweep_made_in_code_is_checked_as_a_file_is(tmp_path):
+    """broker.sweep.sweep_of: the benchmarks' tables of settings (lists of KEY=VALUE)."""
+    from broker.sweep import sweep_of
+    sweep = sweep_of(DAM, ["run.end_time=0.1"], [["fluid.dp=0.05"],
+                                                 ["fluid.dp=0.04", "fluid.cfl=0.1"]],
+                     tmp_path / "out")
+    assert [r.sets(sweep.common) for r in sweep.runs] == [
+        ["run.end_time=0.1", "fluid.dp=0.05"],
+        ["run.end_time=0.1", "fluid.dp=0.04", "fluid.cfl=0.1"]]
+    assert (tmp_path / "out" / "sweep.toml").is_file()      # what was run, kept
+    with pytest.raises(SweepError, match="run-000 \\(fluid.cfll=0.1\\)"):
+        sweep_of(DAM, [], [["fluid.cfll=0.1"]], tmp_path / "bad")
