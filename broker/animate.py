@@ -253,7 +253,7 @@ def plot_postures(run_dir, period: float | None = None, out=None) -> Path | None
             ax.set_title(f"{name}: t0 = {start:.2f} s, T = {period:g} s", fontsize=9)
             ax.grid(True, alpha=0.3)
         axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-        fig.suptitle(f"{title}: postures over the last wave period")
+        fig.suptitle(f"{title}\npostures over the last wave period", fontsize=10)
         out = Path(out) if out else run_dir / "plots" / "postures.png"
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=120)

@@ -390,6 +390,14 @@ def _num(x) -> str:
     return "" if x is None else f"{x:.6g}"
 
 
+def _label(run: SweepRun) -> str:
+    """A point's label: the run and its scalar overrides by their last key part (the full
+    overrides are in sweep.md; a list value is most often derived, like a position)."""
+    parts = [f"{k.rsplit('.', 1)[-1]}={_toml_value(v)}" for k, v in run.overrides.items()
+             if not isinstance(v, (list, dict))]
+    return f"{run.name}: {', '.join(parts)}" if parts else run.name
+
+
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     """Indices of the points no other point beats on both wall time and error."""
     front = []
@@ -411,13 +419,13 @@ def plot_pareto(sweep: Sweep, out_dir: Path) -> Path | None:
     import matplotlib.pyplot as plt
     pts = [(r.wall_s, r.metrics[sweep.error]) for r in ok]
     front = pareto_front(pts)
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = plt.subplots(figsize=(8.0, 5.0), layout="constrained")
     ax.scatter(*zip(*pts), color="0.5", zorder=2, label="runs")
     ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "o-", color="C3",
             zorder=3, label="Pareto front")
     for r, (t, e) in zip(ok, pts):
-        ax.annotate(_describe(r.overrides), (t, e), fontsize=7, xytext=(4, 4),
-                    textcoords="offset points")
+        ax.annotate(_label(r), (t, e), fontsize=7, xytext=(4, 4), textcoords="offset points")
+    ax.margins(x=0.3, y=0.1)   # room for the labels
     ts, es = [p[0] for p in pts], [p[1] for p in pts]
     if max(ts) > 10 * min(ts):
         ax.set_xscale("log")
@@ -425,10 +433,9 @@ def plot_pareto(sweep: Sweep, out_dir: Path) -> Path | None:
         ax.set_yscale("log")
     ax.set_xlabel("wall time of the run [s]")
     ax.set_ylabel(sweep.error)
-    ax.set_title(f"{sweep.path.name}: {sweep.case.name}")
+    ax.set_title(f"{sweep.path.name}: {sweep.case.name} (overrides in sweep.md)", fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     path = out_dir / "pareto.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)
