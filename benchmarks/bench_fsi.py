@@ -106,35 +106,40 @@ def gate_result(run: Path, wall: float | None):
     return res
 
 
-def stability_scan():
+# the stability scan: the gate's density (structure-to-fluid density ratio) against the
+# coupling scheme, each run a `cosim run` through `cosim sweep` (broker.sweep)
+SCAN_DENSITIES = (1100.0, 550.0, 330.0, 220.0, 110.0)
+SCAN_SCHEMES = (("serial-explicit", []), ("serial-explicit, cfl 0.1", ["fluid.cfl=0.1"]),
+                ("serial-implicit", ["coupling.scheme=serial-implicit",
+                                     "coupling.relative_tolerance=1e-4"]))
+
+
+def stability_scan(out_dir: Path = Path("/tmp/bench_fsi/scan")):
+    from broker.sweep import run_sweep, sweep_of
+    table = [(density, scheme, [f"structure.bodies.gate.density={density}", *extra])
+             for density in SCAN_DENSITIES for scheme, extra in SCAN_SCHEMES]
+    sweep = sweep_of(GATE, COARSE, [sets for _, _, sets in table], out_dir)
+    runs = run_sweep(sweep, out_dir)
     rows = []
-    for density in (1100.0, 550.0, 330.0, 220.0, 110.0):
-        for scheme, extra in (("serial-explicit", []), ("serial-explicit, cfl 0.1",
-                                                        ["fluid.cfl=0.1"]),
-                              ("serial-implicit", ["coupling.scheme=serial-implicit",
-                                                   "coupling.relative_tolerance=1e-4"])):
-            out = Path("/tmp/bench_fsi") / f"{density:g}_{len(rows)}"
-            proc, wall = cosim_run(out, [*COARSE, f"structure.bodies.gate.density={density}",
-                                         *extra])
-            row = {"density": density, "ratio": density / 1000.0, "scheme": scheme,
-                   "wall_s": round(wall, 1), "ok": proc.returncode == 0}
-            try:
-                with open_results(out / "results.h5") as f:
-                    e = f["fluid/bodies/gate/interface_energy"][:]
-                    t = f["fluid/time"][:]
-                    it = f["coupling/structure/iterations"][:]
-                    row["t_end_s"] = float(t[-1]) if len(t) else 0.0
-                    row["created_over_exchanged"] = float(e[-1, 0] / e[-1, 1]) \
-                        if len(e) and e[-1, 1] > 0 else None
-                    row["iterations_mean"] = float(it.mean()) if len(it) else None
-            except OSError:
-                pass
-            if not row["ok"]:
-                row["error"] = proc.stderr.strip().splitlines()[-1][:160]
-            print(row, flush=True)
-            rows.append(row)
-            if scheme == "serial-explicit" and row["ok"] and density >= 1100:
-                continue
+    for (density, scheme, _), run in zip(table, runs):
+        row = {"density": density, "ratio": density / 1000.0, "scheme": scheme,
+               "wall_s": round(run.wall_s, 1) if run.wall_s is not None else None,
+               "ok": run.status in ("completed", "skipped")}
+        try:
+            with open_results(run.folder / "results.h5") as f:
+                e = f["fluid/bodies/gate/interface_energy"][:]
+                t = f["fluid/time"][:]
+                it = f["coupling/structure/iterations"][:]
+                row["t_end_s"] = float(t[-1]) if len(t) else 0.0
+                row["created_over_exchanged"] = float(e[-1, 0] / e[-1, 1]) \
+                    if len(e) and e[-1, 1] > 0 else None
+                row["iterations_mean"] = float(it.mean()) if len(it) else None
+        except OSError:
+            pass
+        if not row["ok"]:
+            row["error"] = run.cause[:160]
+        print(row, flush=True)
+        rows.append(row)
     return rows
 
 
