@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -144,3 +145,51 @@ def test_the_example_front_metric_on_a_real_run(tmp_path):
     from examples.sweep_metrics import dam_break_front_error
     err = dam_break_front_error(tmp_path)
     assert 0 <= err <= 0.11, err
+
+
+def test_a_sweep_on_an_existing_scheduler(tmp_path):
+    """--scheduler: a Dask scheduler and one worker as separate processes on loopback (as
+    on a cluster: the worker runs the `cosim run`s), then a sweep of two short runs."""
+    from protocol.session import free_tcp_port
+    port = free_tcp_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler",
+                               "--host", "127.0.0.1", "--port", str(port),
+                               "--dashboard-address", ":0"],
+                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True, env=env)]
+    try:
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker",
+                                       address, "--nthreads", "1", "--no-dashboard"],
+                                      cwd=ROOT, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, text=True, env=env))
+        sweep = _sweep_file(tmp_path, 'set = ["run.end_time=0.004"]\n'
+                                      '[grid]\n"fluid.dp" = [0.05, 0.04]\n')
+        # the client gives up after Dask's connect timeout (30 s): start it once the
+        # scheduler listens, however long a loaded machine takes to start it
+        import socket
+        import time
+        deadline = time.monotonic() + 600
+        while True:
+            assert procs[0].poll() is None, procs[0].stderr.read()
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the scheduler never listened"
+                time.sleep(0.2)
+        proc = _cosim("sweep", str(sweep), "--out", str(tmp_path / "out"), "--scheduler",
+                      address)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert f"on the scheduler at {address}" in proc.stdout
+        rows = list(csv.DictReader(open(tmp_path / "out" / "sweep.csv")))
+        assert [r["status"] for r in rows] == ["completed", "completed"]
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
