@@ -567,7 +567,10 @@ def main(argv=None) -> int:
         sweeps[key] = []
         table_sets = [(name, dp_sets(key, float(s[3:])) if isinstance(s, str) else s)
                       for name, s in table]
-        folders = sweep_with_cosim(key, [sets for _, sets in table_sets], runs_dir / tag)
+        # with --reuse the sweep of an earlier invocation (its completed runs are skipped);
+        # otherwise a folder of its own, so no run of older code is taken for done
+        folder = runs_dir / (tag if REUSE else f"{tag}-{time.strftime('%Y%m%d-%H%M%S')}")
+        folders = sweep_with_cosim(key, [sets for _, sets in table_sets], folder)
         for (name, sets), folder in zip(table_sets, folders):
             r = run_case(key, folder, [f"run.end_time={SWEEP_END}"] + sets, finished=True)
             r = first_wave(analyse(r, key), key)

@@ -114,8 +114,11 @@ SCAN_SCHEMES = (("serial-explicit", []), ("serial-explicit, cfl 0.1", ["fluid.cf
                                      "coupling.relative_tolerance=1e-4"]))
 
 
-def stability_scan(out_dir: Path = Path("/tmp/bench_fsi/scan")):
+def stability_scan(out_dir: Path | None = None):
+    """The scan in a folder of its own per invocation (a sweep started again in an old one
+    would take the runs of older code for done)."""
     from broker.sweep import run_sweep, sweep_of
+    out_dir = out_dir or Path("/tmp/bench_fsi") / time.strftime("scan-%Y%m%d-%H%M%S")
     table = [(density, scheme, [f"structure.bodies.gate.density={density}", *extra])
              for density in SCAN_DENSITIES for scheme, extra in SCAN_SCHEMES]
     sweep = sweep_of(GATE, COARSE, [sets for _, _, sets in table], out_dir)

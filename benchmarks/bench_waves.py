@@ -236,7 +236,10 @@ def main():
                 outs.append(a.runs / f"dp{dp}_inproc")
                 run_in_process(dp, a.end_time, outs[-1])
         else:
-            outs = run_cases(a.dp, a.end_time, a.runs / f"sweep-{a.end_time:g}s", a.threads)
+            # a folder of its own per invocation: a sweep started again in the same one
+            # would take the runs of older code for done (`--reuse` analyses old runs)
+            outs = run_cases(a.dp, a.end_time, a.runs / time.strftime("sweep-%Y%m%d-%H%M%S"),
+                             a.threads)
         for out in outs:
             rows.append(analyse(out, a.steady))
             print(json.dumps(rows[-1], default=float), flush=True)

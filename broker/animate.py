@@ -13,6 +13,7 @@ The MP4 encoder is ffmpeg from the imageio-ffmpeg wheel (a dependency).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -85,9 +86,25 @@ def _row_at(times: np.ndarray, t: float) -> int:
     return max(0, int(np.searchsorted(times, t + 1e-9 * max(1.0, abs(t)), side="right")) - 1)
 
 
+def _check_out(out: Path) -> None:
+    """The video's file: .mp4 or .gif, not a folder, in a folder that can be made."""
+    if out.is_dir():
+        raise PlotError(f"--out {str(out)!r} is a folder; give the video's file name "
+                        f"(NAME.mp4 or NAME.gif)")
+    if out.suffix.lower() not in (".mp4", ".gif"):
+        raise PlotError(f"--out {str(out)!r}: the video's name must end in .mp4 or .gif")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise PlotError(f"--out {str(out)!r}: cannot make its folder: {e.strerror or e}") \
+            from None
+
+
 def animate_run(run_dir, field: str | None = None, out=None, fps: float = 10.0,
                 progress=True, xlim=None, zlim=None) -> Path:
     """Write the video; return its path. xlim, zlim: the view (m), default all particles."""
+    if not (math.isfinite(fps) and fps > 0):
+        raise PlotError(f"--fps must be a positive number of frames per second, got {fps:g}")
     run_dir = Path(run_dir)
     with _open(run_dir) as f:
         if "particles" not in f or "count" not in f["particles"] or \
@@ -140,9 +157,8 @@ def animate_run(run_dir, field: str | None = None, out=None, fps: float = 10.0,
         # H.264 in yuv420p needs an even number of pixels each way (100 dpi below)
         height = 2 * round(50 * min(8.0, 0.8 * width * aspect + 1.9)) / 100
         fig, ax = plt.subplots(figsize=(width, height), layout="constrained")
-        out_dir = run_dir / "plots"
-        out = Path(out) if out else out_dir / f"particles_{field}.mp4"
-        out.parent.mkdir(parents=True, exist_ok=True)
+        out = Path(out) if out else run_dir / "plots" / f"particles_{field}.mp4"
+        _check_out(out)
         writer, out = _writer(animation, out, fps)
         dp = _fluid_dp(json.loads(f["manifest"].attrs["case"]))
         bar = Progress(len(frames), f"writing {out.name}") if progress else None
@@ -153,6 +169,8 @@ def animate_run(run_dir, field: str | None = None, out=None, fps: float = 10.0,
             raise PlotError(f"the video encoder failed ({Path(e.cmd[0]).name} exit status "
                             f"{e.returncode}) writing {out}; --out NAME.gif writes a GIF "
                             f"instead") from None
+        except OSError as e:
+            raise PlotError(f"writing {out} failed: {e.strerror or e}") from None
         finally:
             plt.close(fig)
     return out
@@ -255,8 +273,11 @@ def plot_postures(run_dir, period: float | None = None, out=None) -> Path | None
         axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
         fig.suptitle(f"{title}\npostures over the last wave period", fontsize=10)
         out = Path(out) if out else run_dir / "plots" / "postures.png"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=120)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(out, dpi=120)
+        except OSError as e:
+            raise PlotError(f"writing {out} failed: {e.strerror or e}") from None
         plt.close(fig)
     return out
 

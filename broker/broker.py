@@ -348,6 +348,8 @@ class Broker:
             action(*args)
         except ResultsWriteError as e:
             raise RunFailed(str(e)) from None
+        except ValueError as e:   # rows the participant did not declare so: its bug, named
+            raise RunFailed(f"the results of {args[0]!r} cannot be written: {e}") from None
 
     # ------------------------------------------------------------------ watchdog
     def stall_limit(self) -> float:
@@ -455,11 +457,19 @@ class Broker:
                 self._warn(f"dropped a REPORT from {m.name!r} with outputs it never declared: "
                            f"{sorted(set(msg.arrays) - set(declared))}")
                 return
-            fixed = [r for r in msg.meta.get("ragged") or [] if declared[r][:1] != [RAGGED]]
+            ragged = msg.meta.get("ragged") or []
+            fixed = [r for r in ragged if declared[r][:1] != [RAGGED]]
             if fixed:
                 self._warn(f"dropped a REPORT from {m.name!r} that sends the fixed-shape "
                            f"outputs {sorted(fixed)} as ragged")
                 return
+            lengths = {r: len(msg.arrays[r]) for r in ragged}
+            if len(set(lengths.values())) > 1:
+                # a snapshot's outputs are recorded together: rows that differ would put
+                # every later snapshot's rows out of line
+                raise RunFailed(f"participant {m.name!r} reported ragged outputs of different "
+                                f"lengths in one report ({lengths}); its results cannot be "
+                                f"written consistently")
             for w in windows:
                 took = w["compute_s"] + w["wait_s"]
                 if w["window"] == 0:

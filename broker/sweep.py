@@ -101,16 +101,21 @@ def load_sweep(path, out_dir) -> Sweep:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise SweepError(f"sweep file {where!r} not found") from None
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SweepError(f"{where}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise SweepError(f"sweep file {where!r} cannot be read: {e.strerror or e}") from None
     known = {"case", "set", "grid", "runs", "metrics", "error"}
     extra = sorted(set(raw) - known)
     if extra:
         raise SweepError(f"{where}: unknown key {extra[0]!r}; expected one of: "
                          f"{', '.join(sorted(known))}")
-    if not isinstance(raw.get("case"), str):
+    if "case" not in raw:
         raise SweepError(f"{where}: missing required key 'case' (the case file, relative to "
                          f"the sweep file)")
+    if not isinstance(raw["case"], str):
+        raise SweepError(f"{where}: case must be a string (the case file, relative to the "
+                         f"sweep file), got {raw['case']!r}")
     case = (path.parent / raw["case"]).resolve()
     if not case.is_file():
         raise SweepError(f"{where}: case = {raw['case']!r}: no such file ({case})")
@@ -143,6 +148,8 @@ def load_sweep(path, out_dir) -> Sweep:
     for name, spec in metrics.items():
         resolve_metric(spec, f"{where}: metrics.{name}")
     error = raw.get("error")
+    if error is not None and not isinstance(error, str):
+        raise SweepError(f"{where}: error must be the name of a metric, got {error!r}")
     if error is None and metrics:
         error = next(iter(metrics))
     # a metric returning a table of numbers makes columns name.key: either may be the error
@@ -157,8 +164,14 @@ def load_sweep(path, out_dir) -> Sweep:
         if k.startswith("network.port"):
             raise SweepError(f"{where}: {k}: every run of a sweep picks its own free port; "
                              f"remove it")
-    out_dir = Path(out_dir)
+    # absolute: the runs may go to Dask workers started in other folders
+    out_dir = Path(out_dir).resolve()
     runs = [SweepRun(i, c, out_dir / f"run-{i:03d}") for i, c in enumerate(combos)]
+    for r in runs:
+        try:
+            r.sets([])
+        except SweepError as e:
+            raise SweepError(f"{where}: {r.name}: {e}") from None
     seen = {}
     for r in runs:
         key = json.dumps(r.sets(common))
@@ -218,7 +231,7 @@ def resolve_metric(spec: str, where: str):
         sys.path.insert(0, cwd)
     try:
         fn = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as e:
+    except Exception as e:  # noqa: BLE001 - ImportError, a SyntaxError in it, a bad name
         raise SweepError(f"{where} = {spec!r}: cannot import it ({type(e).__name__}: {e}); "
                          f"the module must be importable from the folder cosim runs in") \
             from None
@@ -273,6 +286,15 @@ def run_one(case: str, sets: list[str], folder: str, overrides: dict, metrics: d
     return record
 
 
+def _needs_measuring(rec: dict, metrics: dict) -> bool:
+    have = rec.get("metrics") or {}
+    for name in metrics:
+        values = [v for k, v in have.items() if k == name or k.startswith(name + ".")]
+        if not values or any(not math.isfinite(v) for v in values):
+            return True
+    return False
+
+
 def _finished(run: SweepRun, sets: list[str]) -> dict | None:
     """The record of a run completed earlier with the same overrides, else None. A folder
     made with other overrides is refused: its results would be taken for this run's."""
@@ -300,6 +322,11 @@ def run_sweep(sweep: Sweep, out_dir, scheduler: str | None = None, workers: int 
         if rec is not None:
             r.status, r.wall_s, r.metrics, r.cause = "skipped", rec["wall_s"], rec["metrics"], \
                 rec.get("cause", "")
+            if _needs_measuring(rec, sweep.metrics):
+                # a metric that failed, or one added to the sweep since: measure it now
+                r.metrics, r.cause = measure(r.folder, sweep.metrics)
+                rec.update(metrics=r.metrics, cause=r.cause)
+                (r.folder / RUN_RECORD).write_text(json.dumps(rec, indent=2) + "\n")
         else:
             todo.append(r)
     done = len(sweep.runs) - len(todo)
@@ -349,8 +376,11 @@ def run_sweep(sweep: Sweep, out_dir, scheduler: str | None = None, workers: int 
     write_tables(sweep, out_dir)
     plot = plot_pareto(sweep, out_dir)
     failed = sum(r.status == "failed" for r in sweep.runs)
+    unmeasured = sum(r.status != "failed" and bool(r.cause) for r in sweep.runs)
     echo(f"cosim: sweep: {total - failed} of {total} runs completed"
          + (f", {failed} failed (causes in sweep.md)" if failed else "")
+         + (f", {unmeasured} with a metric that failed (NaN; measured again when the sweep "
+            f"is started again)" if unmeasured else "")
          + f"; {out_dir / 'sweep.md'}" + (f", {plot}" if plot else ""))
     return sweep.runs
 
@@ -455,4 +485,8 @@ def main(args) -> int:
     except OSError as e:   # a scheduler that does not answer, a folder that cannot be made
         print(f"cosim: error: sweep: {e}", file=sys.stderr)
         return 1
-    return 1 if any(r.status == "failed" for r in runs) else 0
+    except ValueError as e:   # dask: an address it cannot parse
+        print(f"cosim: error: sweep: --scheduler {args.scheduler!r}: {e}", file=sys.stderr)
+        return 2
+    # 1 where a run failed or a metric could not measure one: the table is incomplete
+    return 1 if any(r.status == "failed" or r.cause for r in runs) else 0

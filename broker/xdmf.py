@@ -50,8 +50,14 @@ def write_xdmf(results_path, out_path=None) -> Path | None:
             return None
         g = f["particles"]
         fields = [k for k in g if k not in ("time", "count", "position")]
-        counts = g["count"][:].astype(np.int64)
+        raw = g["count"][:]
+        # a count that is not a whole number of rows ends the list (a file not written by
+        # this broker, or a damaged one): the rows after it could not be placed
+        bad = np.nonzero(~np.isfinite(raw) | (raw < 0) | (raw != np.round(raw)))[0]
+        raw = raw[:bad[0]] if len(bad) else raw
+        counts = raw.astype(np.int64)
         times = g["time"][:len(counts)]
+        counts = counts[:len(times)]
         total = min(int(g[k].shape[0]) for k in ["position", *fields])
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         whole = starts + counts <= total          # snapshots written to their last row

@@ -310,6 +310,7 @@ def solve(p, section: dict) -> None:
         return 0.01 * section["rho0"] * g * section["dp"] ** (dim + 1) * w
 
     fixed = p.settings.window > 0
+    end_time = p.settings.end_time
     checkpoint = None
     try:
         while p.is_coupling_ongoing():
@@ -364,7 +365,9 @@ def solve(p, section: dict) -> None:
             if bodies:
                 send_loads(lambda b: b.impulse, p.write, window)
             if finisher is None:
-                last_window = window >= p.max_window_size()
+                # the window that reaches the end time (with a fixed coupling.window every
+                # window is as large as max_window_size(), so that is no test of the last)
+                last_window = end_time - solver.time <= 1e-9 * max(1.0, end_time)
                 if solver.probes_due() or last_window:
                     sample()
                 if last_window or snapshots.due(t_start, solver.time, p.window == 0):

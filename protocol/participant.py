@@ -422,9 +422,12 @@ class Participant:
             if a.shape[1:] != shape[1:] or a.ndim != len(shape):
                 raise ValueError(f"{self.name}: ragged output {path!r} has shape {a.shape}, "
                                  f"declared (any, {', '.join(map(str, shape[1:]))})")
-            if a.nbytes > MAX_RAGGED_BYTES:
-                raise ValueError(f"{self.name}: ragged output {path!r} of {a.nbytes} bytes is "
-                                 f"over the {MAX_RAGGED_BYTES} a report carries")
+            window = a.nbytes + sum(v.nbytes for p, v in self._records.items()
+                                    if p != path and self._outputs[p][:1] == (RAGGED,))
+            if window > MAX_RAGGED_BYTES:
+                raise ValueError(f"{self.name}: the ragged outputs of this window, {window} "
+                                 f"bytes with {path!r}, are over the {MAX_RAGGED_BYTES} a "
+                                 f"report carries")
         elif a.shape != shape:
             raise ValueError(f"{self.name}: output {path!r} has shape {a.shape}, declared "
                              f"{shape}")
@@ -867,6 +870,11 @@ class Participant:
 
     def _report(self, k, iterations, dt, residual, converged, compute, wait,
                 overlap=0.0) -> None:
+        ragged = any(self._outputs[p][:1] == (RAGGED,) for p in self._records)
+        if ragged and any(self._outputs[p][:1] == (RAGGED,) for p in self._pending_records):
+            # a snapshot still waits (the broker was briefly silent): it leaves first, so
+            # that no message carries two (each may take most of MAX_CONTROL_BYTES)
+            self._send_reports()
         with self._report_lock:
             self._pending_windows.append({
                 "window": k, "time": self.t, "dt": dt, "iterations": iterations,
@@ -874,8 +882,7 @@ class Participant:
                 "wait_s": wait, "overlap_s": overlap})
             for path, a in self._records.items():
                 self._pending_records.setdefault(path, []).append(a)
-            # a snapshot leaves at once: two of them must never share one message
-            ragged = any(self._outputs[p][:1] == (RAGGED,) for p in self._records)
+        # a snapshot leaves at once (when the broker listens; else the heartbeat sends it)
         if (ragged or time.monotonic() - self._last_report >= self.report_interval) and \
                 self._broker_listening():   # (else the heartbeat sends them later)
             self._send_reports()

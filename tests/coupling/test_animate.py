@@ -48,9 +48,10 @@ def test_the_video_has_a_frame_per_snapshot_and_shows_the_column_falling(dam_run
     assert f"writing particles_velocity.mp4: {n}/{n}" in proc.stderr    # the progress
     frames = _frames(video)
     assert len(frames) == n
-    # the fluid moves: colour (speed) changes between the first and the last frame, where
-    # the walls' grey stays put
-    assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 1.0
+    # the fluid moves: more than 2 % of the pixels change clearly between the first and
+    # the last frame (the title's changing time alone is a few hundred pixels, 0.1 %)
+    changed = np.abs(frames[-1].astype(int) - frames[0].astype(int)).max(axis=2) > 40
+    assert changed.mean() > 0.02, changed.mean()
 
 
 def test_a_gif_where_asked_and_other_fields(dam_run, tmp_path):
@@ -88,3 +89,12 @@ def test_postures_over_a_period_of_the_gate(tmp_path):
     assert proc.stdout.split()[-1] == str(tmp_path / "plots" / "postures.png")
     proc = _cosim("animate", str(tmp_path), "--field", "kind", "--period", "1.0")
     assert "less than one wave period" in proc.stderr
+
+
+def test_animate_refuses_a_bad_output_or_rate(dam_run, tmp_path):
+    for args, message in ((["--fps", "0"], "--fps must be a positive number"),
+                          (["--out", str(tmp_path)], "is a folder"),
+                          (["--out", str(tmp_path / "v.png")], "must end in .mp4 or .gif")):
+        proc = _cosim("animate", str(dam_run), *args)
+        assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr

@@ -164,8 +164,6 @@ def test_snapshot_schedule_is_a_function_of_the_window():
     assert s.due(0.0499, 0.0501, first=False) and not s.due(0.0501, 0.0502, first=False)
     # a window ending exactly on a multiple takes it, the next does not take it again
     assert s.due(0.04, 0.05, first=False) and not s.due(0.05, 0.06, first=False)
-    # repeated (implicit) windows decide the same
-    assert [s.due(0.0499, 0.0501, False) for _ in range(3)] == [True] * 3
     assert not Snapshots(0.0, []).due(0.0, 1.0, first=True)
     assert Snapshots(0.0, []).outputs() == {}
 
@@ -211,3 +209,75 @@ def test_the_cost_line_counts_bytes_and_snapshots():
     load_case(DAM, ["output.particles={rate = 20.0}"], report=lines.append)
     # 6518 particles x 9 float32 = 229 KiB; 20 Hz over 1 s: 20 multiples + first + last
     assert "particle snapshots: about 229 KiB each in results.h5, 22 of them" in lines[0]
+
+
+def test_fixed_coupling_windows_take_snapshots_at_the_rate(tmp_path):
+    """coupling.window = 1 ms: every window is as long as the largest allowed, which once
+    made every window count as the last; snapshots (and probe rows) keep their rate."""
+    _run(DAM, tmp_path, "run.end_time=0.02", "coupling.window=0.001",
+         "output.particles={rate = 100.0, fields = []}")
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        np.testing.assert_allclose(f["particles/time"][:], [0.001, 0.01, 0.02], rtol=1e-9)
+        # probe_rate 50 Hz: the first window and t = 0.02 s (also the last)
+        np.testing.assert_allclose(f["fluid/time"][:], [0.001, 0.02], rtol=1e-9)
+
+
+def test_implicit_windows_take_one_snapshot_each_period(tmp_path):
+    """serial-implicit repeats each window from a checkpoint until it converges: a snapshot
+    is kept from the converged iterate only, once per period of the rate."""
+    _run(GATE, tmp_path, "run.end_time=0.004", "fluid.dp=0.0025",
+         "coupling.scheme=serial-implicit", "output.particles={rate = 1000.0, fields = []}")
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        t = f["particles/time"][:]
+        assert f["coupling/fluid/iterations"][:].max() > 1          # windows were repeated
+        assert len(t) == 5 and np.all(np.diff(t) > 5e-4), t         # first, 1..4 ms
+        assert f["particles/position"].shape[0] == f["particles/count"][:].sum()
+
+
+def test_ragged_records_are_checked_where_they_are_made():
+    """Participant.record: a ragged output takes any number of rows of its declared row
+    shape, and no more bytes than a report carries."""
+    from protocol.messages import MAX_RAGGED_BYTES, RAGGED
+    from protocol.participant import Participant
+    p = Participant.__new__(Participant)     # record() needs only these two attributes
+    p.name, p._outputs, p._records = "fluid", {"x": (RAGGED, 3), "k": (RAGGED,)}, {}
+    p.record("x", np.zeros((5, 3)))
+    p.record("x", np.zeros((0, 3)))
+    with pytest.raises(ValueError, match=r"ragged output 'x' has shape \(5, 2\), declared "
+                                         r"\(any, 3\)"):
+        p.record("x", np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="over the"):
+        p.record("k", np.zeros(MAX_RAGGED_BYTES // 8 + 1))
+
+
+def test_reports_name_their_ragged_outputs():
+    """check_control: a REPORT's ragged outputs may hold more rows than windows; others
+    may not, and `ragged` must name arrays of the message."""
+    from protocol.messages import Message, MsgType, ProtocolError, check_control
+    row = {"window": 0, "time": 0.1, "dt": 0.1, "iterations": 1, "residual": 0.0,
+           "converged": 1, "compute_s": 0.0, "wait_s": 0.0, "overlap_s": 0.0}
+
+    def report(arrays, **meta):
+        return Message(MsgType.REPORT, "r", "fluid", "", 0, 0, 0.1, 0.1, 0,
+                       {"windows": [row], "pid": 1, **meta}, arrays)
+    check_control(report({"p": np.zeros((10, 3))}, ragged=["p"]))
+    with pytest.raises(ProtocolError, match="output 'p' has 10 rows for 1 windows"):
+        check_control(report({"p": np.zeros((10, 3))}))
+    with pytest.raises(ProtocolError, match="field 'ragged' must name arrays"):
+        check_control(report({"p": np.zeros((1, 3))}, ragged=["q"]))
+
+
+def test_xdmf_stops_at_a_count_that_is_not_a_row_count(tmp_path):
+    """A damaged (or foreign) file: the time series lists the snapshots before the first
+    count that is negative or fractional, never a grid of negative size."""
+    from broker.xdmf import write_xdmf
+    path = tmp_path / "results.h5"
+    with h5py.File(path, "w") as f:
+        f["status"] = np.bytes_("completed")
+        g = f.create_group("particles")
+        g["time"] = [0.0, 0.1, 0.2]
+        g["count"] = [2.0, -2.0, 3.0]
+        g["position"] = np.zeros((7, 3), np.float32)
+        g["kind"] = np.zeros(7, np.float32)
+    text = write_xdmf(path).read_text()
+    assert text.count('TopologyType="Polyvertex"') == 1 and '"-2' not in text

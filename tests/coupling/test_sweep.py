@@ -193,3 +193,52 @@ def test_a_sweep_on_an_existing_scheduler(tmp_path):
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_a_metric_that_fails_is_recorded_and_measured_again_on_restart(tmp_path):
+    """A metric that raises: the run is completed, the metric NaN with its error, the exit
+    status 1 (the table is incomplete); with the metric fixed, the sweep started again
+    measures it without running the case again."""
+    pkg = tmp_path / "mymetrics"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "m.py").write_text("def front(run_dir):\n    raise RuntimeError('not yet')\n")
+    sweep = _sweep_file(tmp_path, 'set = ["run.end_time=0.004"]\n[grid]\n"fluid.dp" = [0.05]\n'
+                                  '[metrics]\nfront = "mymetrics.m:front"\n')
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    run = lambda: subprocess.run([sys.executable, "-m", "broker.cli", "sweep", str(sweep),
+                                  "--out", str(tmp_path / "out")], cwd=tmp_path,
+                                 capture_output=True, text=True, env=env)
+    proc = run()
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "1 with a metric that failed" in proc.stdout
+    row = next(csv.DictReader(open(tmp_path / "out" / "sweep.csv")))
+    assert row["status"] == "completed" and row["front"] == "nan"
+    assert "metric front failed: RuntimeError: not yet" in row["cause"]
+    (pkg / "m.py").write_text("def front(run_dir):\n    return 1.5\n")
+    proc = run()
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "1 of 1 runs already completed" in proc.stdout
+    row = next(csv.DictReader(open(tmp_path / "out" / "sweep.csv")))
+    assert row["front"] == "1.5" and row["cause"] == ""
+
+
+@pytest.mark.parametrize("body, message", [
+    ("case = 5\n", "case must be a string"),
+    ('error = 3\n[grid]\n"fluid.dp" = [0.05]\n', "error must be the name of a metric"),
+    ('[grid]\n"fluid.dp" = [0.05]\n[metrics]\ne = ":f"\n', "metrics.e = ':f': cannot import"),
+])
+def test_more_bad_sweep_files(tmp_path, body, message):
+    p = tmp_path / "s.toml"
+    p.write_text(body if body.startswith("case") else f'case = "{DAM}"\n' + body)
+    with pytest.raises(SweepError) as e:
+        load_sweep(p, tmp_path / "out")
+    assert message in str(e.value)
+
+
+def test_a_sweep_file_that_is_not_text(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_bytes(b"\xff\xfe\x00bad")
+    proc = _cosim("sweep", str(p), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "not valid TOML" in proc.stderr
+    assert "Traceback" not in proc.stderr
