@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .plot import PlotError, _pyplot
+from .plot import PlotError, _pyplot, open_run
+from .xdmf import body_lines, row_at, snapshot_index
 
 FIELDS = ("velocity", "pressure", "density", "kind")
 KIND_NAMES = {0: "fluid", 1: "wall", 2: "moving", 3: "body"}
@@ -50,40 +51,12 @@ class Progress:
             print(f"  {self.what}: {done}/{self.total}", file=self.stream, flush=True)
 
 
-def _open(run_dir: Path):
-    if not run_dir.is_dir():
-        raise PlotError(f"run directory {str(run_dir)!r} does not exist")
-    path = run_dir / "results.h5"
-    if not path.is_file():
-        raise PlotError(f"no results.h5 in {str(run_dir)!r} (is it the --out directory of a "
-                        f"cosim run?)")
-    from .results import open_results
-    try:
-        return open_results(path)
-    except OSError as e:
-        raise PlotError(f"{path}: cannot be read as HDF5 ({e})") from None
-
-
-def _bodies(f) -> dict:
-    out = {}
-    for body in (f["bodies"] if "bodies" in f else {}):
-        b = f["bodies"][body]
-        if "time" in b and "node_position" in b and b["time"].shape[0]:
-            n = min(b["time"].shape[0], b["node_position"].shape[0])
-            out[body] = (b["time"][:n], b["node_position"][:n])
-    return out
-
-
 def _fluid_dp(case: dict) -> float:
     """The fluid participant's particle spacing (m): the markers are drawn that size."""
     for name in case["coupling"]["participants"]:
         if isinstance(case.get(name), dict) and case[name].get("node") == "fluid":
             return float(case[name]["dp"])
     raise PlotError("the run's case has no fluid participant")
-
-
-def _row_at(times: np.ndarray, t: float) -> int:
-    return max(0, int(np.searchsorted(times, t + 1e-9 * max(1.0, abs(t)), side="right")) - 1)
 
 
 def _check_out(out: Path) -> None:
@@ -106,7 +79,7 @@ def animate_run(run_dir, field: str | None = None, out=None, fps: float = 10.0,
     if not (math.isfinite(fps) and fps > 0):
         raise PlotError(f"--fps must be a positive number of frames per second, got {fps:g}")
     run_dir = Path(run_dir)
-    with _open(run_dir) as f:
+    with open_run(run_dir) as f:
         if "particles" not in f or "count" not in f["particles"] or \
                 not f["particles/count"].shape[0]:
             raise PlotError(f"{run_dir / 'results.h5'} holds no particle snapshots: run the "
@@ -117,17 +90,19 @@ def animate_run(run_dir, field: str | None = None, out=None, fps: float = 10.0,
         if field not in have:
             raise PlotError(f"--field {field!r}: the snapshots hold {', '.join(have)} (choose "
                             f"one, or run with output.particles.fields naming it)")
-        counts = g["count"][:].astype(np.int64)
-        times = g["time"][:len(counts)]
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        whole = starts + counts <= g["position"].shape[0]
-        frames = np.nonzero(whole)[0]
+        index = snapshot_index(g)
+        if not index:
+            raise PlotError(f"{run_dir / 'results.h5'}: no snapshot has all its rows in the "
+                            f"file")
+        frames = range(len(index))
+        times = [t for t, _, _ in index]
         title = str(f.attrs.get("case_name", run_dir.name))
-        bodies = _bodies(f)
+        bodies = body_lines(f)
         pos_ds, kind_ds, val_ds = g["position"], g["kind"], g[field]
 
         def frame_data(k):
-            rows = slice(int(starts[k]), int(starts[k] + counts[k]))
+            _, start, count = index[k]
+            rows = slice(start, start + count)
             x = pos_ds[rows]
             kind = kind_ds[rows].astype(int)
             v = val_ds[rows]
@@ -193,7 +168,7 @@ def _draw(writer, fig, ax, out, frames, frame_data, bodies, times, title, dp, xl
                             cmap="viridis", vmin=lo, vmax=hi, linewidths=0,
                             rasterized=True)
             for name, (bt, nodes) in bodies.items():
-                p = nodes[_row_at(bt, float(times[k]))]
+                p = nodes[row_at(bt, float(times[k]))]
                 ax.plot(p[:, 0], p[:, 2], "-", color="crimson", lw=2.0, label=name)
             if j == 0:
                 cb = fig.colorbar(sc, ax=ax, location="bottom", shrink=0.6, aspect=40)
@@ -235,8 +210,8 @@ def plot_postures(run_dir, period: float | None = None, out=None) -> Path | None
     recorded; None where the run has no bodies. The period is the case's wavemaker period
     unless given."""
     run_dir = Path(run_dir)
-    with _open(run_dir) as f:
-        bodies = _bodies(f)
+    with open_run(run_dir) as f:
+        bodies = body_lines(f)
         if not bodies:
             return None
         case = json.loads(f["manifest"].attrs["case"])
@@ -260,7 +235,7 @@ def plot_postures(run_dir, period: float | None = None, out=None) -> Path | None
             cmap = plt.get_cmap("twilight")
             for j in range(POSTURE_PHASES):
                 tj = start + period * j / POSTURE_PHASES
-                p = nodes[_row_at(t, tj)]
+                p = nodes[row_at(t, tj)]
                 ax.plot(p[:, 0], p[:, 2], "-", color=cmap(j / POSTURE_PHASES), lw=1.8,
                         label=f"t0 + {j}/{POSTURE_PHASES} T")
             base = nodes[0][0]

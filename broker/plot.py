@@ -19,9 +19,9 @@ class PlotError(Exception):
     """The run directory or its results cannot be plotted; the message says why."""
 
 
-def plot_run(run_dir, out_dir=None) -> list[Path]:
-    """Write the figures of RUN_DIR/results.h5 into out_dir (default RUN_DIR/plots);
-    return the paths written."""
+def open_run(run_dir):
+    """RUN_DIR/results.h5 opened for reading in any state (broker.results.open_results);
+    PlotError says why not (no such folder, no results.h5 in it, not HDF5)."""
     run_dir = Path(run_dir)
     if not run_dir.exists():
         raise PlotError(f"run directory {str(run_dir)!r} does not exist")
@@ -32,13 +32,21 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     if not path.is_file():
         raise PlotError(f"no results.h5 in {str(run_dir)!r} (is it the --out directory of a "
                         f"cosim run?)")
-    from .results import open_results, read_status
-
+    from .results import open_results
     try:
-        f = open_results(path)
+        return open_results(path)
     except OSError as e:
         raise PlotError(f"{path}: cannot be read as HDF5 ({e})") from None
-    with f:
+
+
+def plot_run(run_dir, out_dir=None) -> list[Path]:
+    """Write the figures of RUN_DIR/results.h5 into out_dir (default RUN_DIR/plots);
+    return the paths written."""
+    run_dir = Path(run_dir)
+    path = run_dir / "results.h5"
+    from .results import read_status
+
+    with open_run(run_dir) as f:
         bodies = sorted(f["bodies"]) if isinstance(f.get("bodies"), _group()) else []
         probes = _probe_names(f)
         if not bodies and not probes:

@@ -261,7 +261,8 @@ class ResultsWriter:
                     # a ragged output (particle snapshots): its records' rows follow one
                     # another, in float32 (visualisation data; 7 digits hold a position
                     # to a micrometre over 10 m)
-                    shape, dtype, self._ragged = shape[1:], "f4", self._ragged | {path}
+                    shape, dtype = shape[1:], "f4"
+                    self._ragged.add(path)
                 else:
                     dtype = "f8"
                 if any(s < 0 for s in shape):

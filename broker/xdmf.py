@@ -36,6 +36,38 @@ def _slab(start, count, full_shape, inner: str) -> str:
             f'<DataItem Dimensions="3 {rank}" Format="XML">{spec}</DataItem>{inner}</DataItem>')
 
 
+def snapshot_index(g) -> list[tuple[float, int, int]]:
+    """(time, first row, row count) of each snapshot in the /particles group g whose rows
+    are all in the file (a run cut short keeps the others). A count that is not a whole
+    number of rows ends the list (a file not written by this broker, or a damaged one):
+    the rows after it could not be placed."""
+    raw = g["count"][:]
+    bad = np.nonzero(~np.isfinite(raw) | (raw < 0) | (raw != np.round(raw)))[0]
+    raw = raw[:bad[0]] if len(bad) else raw
+    times = g["time"][:len(raw)]
+    counts = raw[:len(times)].astype(np.int64)
+    total = min(int(g[k].shape[0]) for k in g if k not in ("time", "count"))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    return [(float(t), int(a), int(c)) for t, a, c in zip(times, starts, counts)
+            if a + c <= total]
+
+
+def body_lines(f) -> dict:
+    """{body: (row times, node_position dataset)} of the bodies with rows in results.h5."""
+    out = {}
+    for body in (f["bodies"] if "bodies" in f else {}):
+        b = f["bodies"][body]
+        if "node_position" in b and "time" in b and b["time"].shape[0]:
+            rows = min(b["time"].shape[0], b["node_position"].shape[0])
+            out[body] = (b["time"][:rows], b["node_position"])
+    return out
+
+
+def row_at(times: np.ndarray, t: float) -> int:
+    """The row at or just before time t (the first row before the first time)."""
+    return max(0, int(np.searchsorted(times, t + 1e-9 * max(1.0, abs(t)), side="right")) - 1)
+
+
 def write_xdmf(results_path, out_path=None) -> Path | None:
     """Write results.xdmf beside results.h5 (or at out_path) for a run that holds particle
     snapshots; return its path, or None when the run has none. The file is written to a
@@ -50,29 +82,13 @@ def write_xdmf(results_path, out_path=None) -> Path | None:
             return None
         g = f["particles"]
         fields = [k for k in g if k not in ("time", "count", "position")]
-        raw = g["count"][:]
-        # a count that is not a whole number of rows ends the list (a file not written by
-        # this broker, or a damaged one): the rows after it could not be placed
-        bad = np.nonzero(~np.isfinite(raw) | (raw < 0) | (raw != np.round(raw)))[0]
-        raw = raw[:bad[0]] if len(bad) else raw
-        counts = raw.astype(np.int64)
-        times = g["time"][:len(counts)]
-        counts = counts[:len(times)]
-        total = min(int(g[k].shape[0]) for k in ["position", *fields])
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-        whole = starts + counts <= total          # snapshots written to their last row
+        index = snapshot_index(g)
         shapes = {k: g[k].shape for k in ["position", *fields]}
-        bodies = {}
-        for body in (f["bodies"] if "bodies" in f else {}):
-            b = f["bodies"][body]
-            if "node_position" in b and "time" in b and b["time"].shape[0]:
-                rows = min(b["time"].shape[0], b["node_position"].shape[0])
-                bodies[body] = (b["time"][:rows], b["node_position"].shape)
+        bodies = {body: (times, nodes.shape) for body, (times, nodes) in body_lines(f).items()}
     lines = ['<?xml version="1.0" ?>', '<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>',
              '<Xdmf Version="2.0">', ' <Domain>',
              '  <Grid Name="run" GridType="Collection" CollectionType="Temporal">']
-    for k in np.nonzero(whole)[0]:
-        start, count, t = int(starts[k]), int(counts[k]), float(times[k])
+    for k, (t, start, count) in enumerate(index):
         lines.append(f'   <Grid Name="snapshot {k}" GridType="Collection" '
                      f'CollectionType="Spatial">')
         lines.append(f'    <Time Value="{t!r}"/>')
@@ -90,9 +106,7 @@ def write_xdmf(results_path, out_path=None) -> Path | None:
                              _hdf(name, f"/particles/{field}", shapes[field])) + '</Attribute>')
         lines.append('    </Grid>')
         for body, (btimes, shape) in bodies.items():
-            # the structure's row at or just before the snapshot (its first row before that)
-            row = max(0, int(np.searchsorted(btimes, t + 1e-9 * max(1.0, abs(t)),
-                                             side="right")) - 1)
+            row = row_at(btimes, t)
             nodes = shape[1]
             slab = (f'<DataItem ItemType="HyperSlab" Dimensions="{nodes} 3" Type="HyperSlab">'
                     f'<DataItem Dimensions="3 3" Format="XML">{row} 0 0 1 1 1 1 {nodes} 3'

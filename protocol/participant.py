@@ -411,6 +411,9 @@ class Participant:
                                     f"diverged")
         self._out[body] = arrays
 
+    def _is_ragged(self, path: str) -> bool:
+        return self._outputs[path][:1] == (RAGGED,)
+
     def record(self, path: str, values) -> None:
         """Output for this window (kept only if the window converges), written by the broker.
         A ragged output (declared with a leading -1) takes any number of rows."""
@@ -423,7 +426,7 @@ class Participant:
                 raise ValueError(f"{self.name}: ragged output {path!r} has shape {a.shape}, "
                                  f"declared (any, {', '.join(map(str, shape[1:]))})")
             window = a.nbytes + sum(v.nbytes for p, v in self._records.items()
-                                    if p != path and self._outputs[p][:1] == (RAGGED,))
+                                    if p != path and self._is_ragged(p))
             if window > MAX_RAGGED_BYTES:
                 raise ValueError(f"{self.name}: the ragged outputs of this window, {window} "
                                  f"bytes with {path!r}, are over the {MAX_RAGGED_BYTES} a "
@@ -870,8 +873,8 @@ class Participant:
 
     def _report(self, k, iterations, dt, residual, converged, compute, wait,
                 overlap=0.0) -> None:
-        ragged = any(self._outputs[p][:1] == (RAGGED,) for p in self._records)
-        if ragged and any(self._outputs[p][:1] == (RAGGED,) for p in self._pending_records):
+        ragged = any(self._is_ragged(p) for p in self._records)
+        if ragged and any(self._is_ragged(p) for p in self._pending_records):
             # a snapshot still waits (the broker was briefly silent): it leaves first, so
             # that no message carries two (each may take most of MAX_CONTROL_BYTES)
             self._send_reports()
@@ -896,11 +899,11 @@ class Participant:
             self._pending_windows, self._pending_records = [], {}
             self._last_report = time.monotonic()
             # fixed-shape rows are stacked, a ragged output's rows follow one another
-            arrays = {path: np.concatenate(rows) if self._outputs[path][:1] == (RAGGED,)
+            arrays = {path: np.concatenate(rows) if self._is_ragged(path)
                       else np.stack(rows) for path, rows in records.items()}
             last = windows[-1]
             meta = {"windows": windows, "pid": os.getpid()}
-            ragged = [p for p in arrays if self._outputs[p][:1] == (RAGGED,)]
+            ragged = [p for p in arrays if self._is_ragged(p)]
             if ragged:
                 meta["ragged"] = ragged
             msg = Message(MsgType.REPORT, self.run_id, self.name, "", last["window"],

@@ -723,7 +723,10 @@ class FluidSolver:
     def fluid_pressure(self) -> np.ndarray:
         """Tait pressure (from the density at the last binning)."""
         sel = self.kind[:self.n] == sc.FLUID
-        rho = self.S[:self.n, 6][sel]
+        return self._tait(self.S[:self.n, 6][sel])
+
+    def _tait(self, rho: np.ndarray) -> np.ndarray:
+        """Pressure (Pa) of the equation of state at densities rho."""
         return self.b_tait * ((rho / self.rho0) ** 7 - 1.0)
 
     def snapshot(self, fields=("velocity", "pressure", "density")) -> dict:
@@ -749,7 +752,7 @@ class FluidSolver:
             elif f == "density":
                 out[f] = S[:, 6].copy()
             elif f == "pressure":
-                out[f] = self.b_tait * ((S[:, 6] / self.rho0) ** 7 - 1.0)
+                out[f] = self._tait(S[:, 6])
             else:
                 raise ValueError(f"snapshot field {f!r}: expected velocity, pressure or density")
         return out
