@@ -44,7 +44,14 @@ N_PAR = 20
 # volume is (5h)^3 instead of (6h)^3 for 2h cells, so 27 % instead of 15 % of the candidates
 # are neighbours (the probe of this machine found the distance test dominating).
 REACH = 2
-NRANGE = (2 * REACH + 1) ** 3
+# ranges in the forward half of the neighbour cells (each pair once): the own row from the
+# particle on, REACH rows beside it, REACH layers of (2 REACH + 1) rows above; on a periodic x
+# axis each cell of a row is its own range
+NHALF = (2 * REACH + 1) * (REACH + (2 * REACH + 1) * REACH + 1)
+# the pair loop's colouring (see interact): at most N_SLABS slabs, each at least SLAB_MIN
+# cell columns wide; 16 of each colour keep 2-16 threads busy
+SLAB_MIN = 2 * REACH
+N_SLABS = 32
 
 # LLVM may fuse multiply-adds and use reciprocals in the pair loop; no 'nnan'/'ninf', so
 # non-finite values still propagate to the divergence checks
@@ -116,18 +123,10 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
 
     # error_model="numpy": a division is not checked for zero (there is none to raise: every
     # divisor is a density or a sum of squares plus eta^2), so the pair loop has no exit path.
-    @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH, error_model="numpy")
-    def interact(S, kind, cellid, cstart, ng, lg, par, seg, A, tau, gv, soa):
-        _parallel_build = PARALLEL  # noqa: F841 (see above)
-        # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
-        # array per field, in soa, the binning's scratch buffer, so no memory is added) with
-        # 1/rho beside them: the divider, not the arithmetic, limits the pair loop on this
-        # CPU, and a pair now divides once instead of six times (docs/fluid.md, Performance).
-        n = seg[seg.shape[0] - 1]
-        for i in nb.prange(n):
-            for j in range(8):
-                soa[j, i] = S[i, j]
-            soa[8, i] = 1.0 / S[i, 6]
+    @nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
+    def slab(s, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa):
+        """Every pair with a particle in slab s (columns slabs[s]..slabs[s+1]) and the other
+        in a forward cell, evaluated once: the terms go to both particles."""
         X = soa[0]
         Y = soa[1]
         Z = soa[2]
@@ -158,263 +157,296 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         gz = par[P_GZ]
         rho0 = par[P_RHO0]
         hconst = par[P_HCONST]
-        nseg = seg.shape[0] - 1
-        for t in nb.prange(nseg):
-            # per-thread scratch: candidate ranges and their periodic image shifts
-            rs = np.empty(NRANGE, np.int64)
-            re = np.empty(NRANGE, np.int64)
-            sxa = np.zeros(NRANGE)
-            sya = np.zeros(NRANGE)
-            sza = np.zeros(NRANGE)
-            for a in range(seg[t], seg[t + 1]):
-                c = cellid[a]
-                cx = c % nx
-                cy = (c // nx) % ny
-                cz = c // (nx * ny)
-                nr = 0
-                for dz in range(-REACH, REACH + 1):
-                    iz = cz + dz
-                    shz = 0.0
-                    if PZ:
-                        if iz < 0:
-                            iz += nz
-                            shz = lz
-                        elif iz >= nz:
-                            iz -= nz
-                            shz = -lz
-                    elif iz < 0 or iz >= nz:
-                        continue
-                    for dy in range(-REACH, REACH + 1):
-                        if TWO_D and dy != 0:
-                            continue
-                        iy = cy + dy
-                        shy = 0.0
-                        if PY:
-                            if iy < 0:
-                                iy += ny
-                                shy = ly
-                            elif iy >= ny:
-                                iy -= ny
-                                shy = -ly
-                        elif iy < 0 or iy >= ny:
-                            continue
-                        row = (iz * ny + iy) * nx
-                        if PX:
-                            for dx in range(-REACH, REACH + 1):
-                                ix = cx + dx
-                                shx = 0.0
-                                if ix < 0:
-                                    ix += nx
-                                    shx = lx
-                                elif ix >= nx:
-                                    ix -= nx
-                                    shx = -lx
-                                rs[nr] = cstart[row + ix]
-                                re[nr] = cstart[row + ix + 1]
-                                sxa[nr] = shx
-                                sya[nr] = shy
-                                sza[nr] = shz
-                                nr += 1
-                        else:
-                            x0 = cx - REACH if cx > REACH else 0
-                            x1 = cx + REACH if cx < nx - 1 - REACH else nx - 1
-                            rs[nr] = cstart[row + x0]
-                            re[nr] = cstart[row + x1 + 1]
-                            sya[nr] = shy
-                            sza[nr] = shz
-                            nr += 1
-                xa = S[a, 0]
-                ya = S[a, 1]
-                za = S[a, 2]
-                vxa = S[a, 3]
-                vya = S[a, 4]
-                vza = S[a, 5]
-                rhoa = S[a, 6]
-                inv_rhoa = 1.0 / rhoa
-                pa = S[a, 7]
-                dr = 0.0
-                vdt = 0.0
-                axa = 0.0
-                aya = 0.0
-                aza = 0.0
-                if kind[a] == FLUID:
-                    if SPS:
-                        t0 = tau[a, 0]
-                        t1 = tau[a, 1]
-                        t2 = tau[a, 2]
-                        t3 = tau[a, 3]
-                        t4 = tau[a, 4]
-                        t5 = tau[a, 5]
-                        gxx = 0.0
-                        gyy = 0.0
-                        gzz = 0.0
-                        gxy = 0.0
-                        gxz = 0.0
-                        gyz = 0.0
-                    for r in range(nr):
-                        b0 = rs[r]
-                        b1 = re[r]
-                        # views of the range: the inner loop runs over k from 0, so no
-                        # index needs the negative-index fix-up
-                        xb = X[b0:b1]
-                        yb = Y[b0:b1]
-                        zb = Z[b0:b1]
-                        vxb = VX[b0:b1]
-                        vyb = VY[b0:b1]
-                        vzb = VZ[b0:b1]
-                        rhobs = RHO[b0:b1]
-                        irhobs = IRHO[b0:b1]
-                        pbs = PR[b0:b1]
-                        kb = kind[b0:b1]
-                        # the image of a that the range's particles see
-                        xi = xa + sxa[r] if PX else xa
-                        yi = ya + sya[r] if PY else ya
-                        zi = za + sza[r] if PZ else za
-                        for k in range(b1 - b0):
-                            ddx = xi - xb[k]
-                            ddy = yi - yb[k]
-                            ddz = zi - zb[k]
-                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                            if r2 >= four_h2:
-                                continue  # (a itself passes: all its terms carry r_ab, so 0)
-                            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
-                            frx = fac * ddx
-                            fry = fac * ddy
-                            frz = fac * ddz
-                            dvx = vxa - vxb[k]
-                            dvy = vya - vyb[k]
-                            dvz = vza - vzb[k]
-                            rhob = rhobs[k]
-                            pb = pbs[k]
-                            inv_rhob = irhobs[k]
-                            # 1/(r^2+eta^2) and 1/(rho_a+rho_b) from one division
-                            r2e = r2 + eta2
-                            rho_sum = rhoa + rhob
-                            d_inv = 1.0 / (r2e * rho_sum)
-                            inv_r2e = d_inv * rho_sum
-                            inv_rho_sum = d_inv * r2e
-                            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-                            fluid_b = kb[k] == FLUID
-                            drho = continuity(m, dvx * frx + dvy * fry + dvz * frz, rhoa,
-                                              inv_rhob)
-                            if DDT == DDT_MOLTENI:
-                                dd = diffusion_molteni(khcs, m, rhoa, rhob, inv_rhob, fac * r2,
-                                                       inv_r2e)
-                                drho += dd if fluid_b else 0.0
-                            elif DDT == DDT_FOURTAKAS:
-                                dd = diffusion_fourtakas(khcs, m, rhoa, rhob, inv_rhob, fac * r2,
-                                                         inv_r2e,
-                                                         -hyd * (gx * ddx + gy * ddy + gz * ddz))
-                                drho += dd if fluid_b else 0.0
-                            dr += drho
-                            vf = 1.0 if fluid_b else bfac
-                            pf = pressure_gradient(m, pa, pb, inv_rhoa, inv_rhob)
-                            if VISC == VISC_ARTIFICIAL:
-                                pf += vf * artificial_viscosity(m, ah, vdotr, inv_r2e,
-                                                                inv_rho_sum)
-                            fx = pf * frx
-                            fy = pf * fry
-                            fz = pf * frz
-                            if VISC != VISC_ARTIFICIAL:
-                                lv = vf * laminar_viscosity(m, four_nu, fac * r2, inv_r2e,
-                                                            inv_rho_sum)
-                                fx += lv * dvx
-                                fy += lv * dvy
-                                fz += lv * dvz
-                            if SPS:
-                                if fluid_b:   # sub-particle stress and velocity gradient
-                                    bb = b0 + k
-                                    sxx = t0 + tau[bb, 0]
-                                    syy = t1 + tau[bb, 1]
-                                    szz = t2 + tau[bb, 2]
-                                    sxy = t3 + tau[bb, 3]
-                                    sxz = t4 + tau[bb, 4]
-                                    syz = t5 + tau[bb, 5]
-                                    fx += m * (sxx * frx + sxy * fry + sxz * frz)
-                                    fy += m * (sxy * frx + syy * fry + syz * frz)
-                                    fz += m * (sxz * frx + syz * fry + szz * frz)
-                                    vol = -m * inv_rhob
-                                    gxx += vol * dvx * frx
-                                    gyy += vol * dvy * fry
-                                    gzz += vol * dvz * frz
-                                    gxy += vol * (dvx * fry + dvy * frx)
-                                    gxz += vol * (dvx * frz + dvz * frx)
-                                    gyz += vol * (dvy * frz + dvz * fry)
-                            axa += fx
-                            aya += fy
-                            aza += fz
-                            w = abs(vdotr) * inv_r2e
-                            if w > vdt:
-                                vdt = w
-                    A[a, 0] = axa + gx
-                    A[a, 1] = aya + gy
-                    A[a, 2] = aza + gz
-                    if SPS:
-                        gv[a, 0] = gxx
-                        gv[a, 1] = gyy
-                        gv[a, 2] = gzz
-                        gv[a, 3] = gxy
-                        gv[a, 4] = gxz
-                        gv[a, 5] = gyz
-                else:
-                    # DBC boundary particle: continuity (and the dt criterion) from fluid only;
-                    # a body particle also sums the fluid's pair force on it (no gravity)
-                    sum_force = BODIES and kind[a] == BODY
-                    if BODY_DYNAMIC and sum_force:
-                        pha = rho0 * (gx * xa + gy * ya + gz * za) - hconst
-                        pa_ = pa - (pha if pha > 0.0 else 0.0)
-                    else:
-                        pa_ = pa
-                    for r in range(nr):
-                        xi = xa + sxa[r] if PX else xa
-                        yi = ya + sya[r] if PY else ya
-                        zi = za + sza[r] if PZ else za
-                        for bb in range(rs[r], re[r]):
-                            if kind[bb] != FLUID:
-                                continue    # (most of a wall particle's candidates are walls)
-                            ddx = xi - X[bb]
-                            ddy = yi - Y[bb]
-                            ddz = zi - Z[bb]
-                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                            if r2 >= four_h2:
+        x0 = slabs[s]
+        x1 = slabs[s + 1]
+        rs = np.empty(NHALF, np.int64)
+        re = np.empty(NHALF, np.int64)
+        sxa = np.zeros(NHALF)
+        sya = np.zeros(NHALF)
+        sza = np.zeros(NHALF)
+        for cz in range(nz):
+            for cy in range(ny):
+                crow = (cz * ny + cy) * nx
+                for cx in range(x0, x1):
+                    for a in range(cstart[crow + cx], cstart[crow + cx + 1]):
+                        ka = kind[a]
+                        fluid_a = ka == FLUID
+                        # the forward half of the neighbour cells: rows above (dz > 0), rows
+                        # beside in the same layer (dy > 0) and, in a's own row, the particles
+                        # after a (cells are sorted along x, so one range)
+                        nr = 0
+                        for dz in range(0, REACH + 1):
+                            iz = cz + dz
+                            shz = 0.0
+                            if PZ:
+                                if iz >= nz:
+                                    iz -= nz
+                                    shz = -lz
+                            elif iz >= nz:
                                 continue
-                            fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
-                            dvx = vxa - VX[bb]
-                            dvy = vya - VY[bb]
-                            dvz = vza - VZ[bb]
-                            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-                            inv_rhob = IRHO[bb]
-                            inv_r2e = 1.0 / (r2 + eta2)
-                            dr += continuity(m, fac * vdotr, rhoa, inv_rhob)
-                            w = abs(vdotr) * inv_r2e
-                            if w > vdt:
-                                vdt = w
-                            if BODIES:
-                                if sum_force:
-                                    pb = PR[bb]
-                                    if BODY_DYNAMIC:
-                                        phb = rho0 * (gx * X[bb] + gy * Y[bb] + gz * Z[bb]) \
-                                            - hconst
-                                        pb = pb - (phb if phb > 0.0 else 0.0)
-                                    inv_rho_sum = 1.0 / (rhoa + RHO[bb])
-                                    pf = pressure_gradient(m, pa_, pb, inv_rhoa, inv_rhob)
-                                    if VISC == VISC_ARTIFICIAL:
-                                        pf += bfac * artificial_viscosity(m, ah, vdotr, inv_r2e,
-                                                                          inv_rho_sum)
-                                    axa += pf * fac * ddx
-                                    aya += pf * fac * ddy
-                                    aza += pf * fac * ddz
-                                    if VISC != VISC_ARTIFICIAL:
-                                        lv = bfac * laminar_viscosity(m, four_nu, fac * r2,
-                                                                      inv_r2e, inv_rho_sum)
-                                        axa += lv * dvx
-                                        aya += lv * dvy
-                                        aza += lv * dvz
-                    A[a, 0] = axa
-                    A[a, 1] = aya
-                    A[a, 2] = aza
-                A[a, 3] = dr
-                A[a, 4] = vdt
+                            for dy in range(-REACH, REACH + 1):
+                                if TWO_D and dy != 0:
+                                    continue
+                                if dz == 0 and dy < 0:
+                                    continue
+                                own = dz == 0 and dy == 0
+                                iy = cy + dy
+                                shy = 0.0
+                                if PY:
+                                    if iy < 0:
+                                        iy += ny
+                                        shy = ly
+                                    elif iy >= ny:
+                                        iy -= ny
+                                        shy = -ly
+                                elif iy < 0 or iy >= ny:
+                                    continue
+                                row = (iz * ny + iy) * nx
+                                if PX:
+                                    for dx in range(-REACH, REACH + 1):
+                                        if own and dx < 0:
+                                            continue
+                                        ix = cx + dx
+                                        shx = 0.0
+                                        if ix < 0:
+                                            ix += nx
+                                            shx = lx
+                                        elif ix >= nx:
+                                            ix -= nx
+                                            shx = -lx
+                                        rs[nr] = a + 1 if own and dx == 0 else cstart[row + ix]
+                                        re[nr] = cstart[row + ix + 1]
+                                        sxa[nr] = shx
+                                        sya[nr] = shy
+                                        sza[nr] = shz
+                                        nr += 1
+                                else:
+                                    xs = cx - REACH if cx > REACH else 0
+                                    xe = cx + REACH if cx < nx - 1 - REACH else nx - 1
+                                    rs[nr] = a + 1 if own else cstart[row + xs]
+                                    re[nr] = cstart[row + xe + 1]
+                                    sya[nr] = shy
+                                    sza[nr] = shz
+                                    nr += 1
+                        xa = X[a]
+                        ya = Y[a]
+                        za = Z[a]
+                        vxa = VX[a]
+                        vya = VY[a]
+                        vza = VZ[a]
+                        rhoa = RHO[a]
+                        inv_rhoa = IRHO[a]
+                        pa = PR[a]
+                        body_a = BODIES and ka == BODY
+                        pa_dyn = pa
+                        if BODY_DYNAMIC:
+                            ph = rho0 * (gx * xa + gy * ya + gz * za) - hconst
+                            pa_dyn = pa - (ph if ph > 0.0 else 0.0)
+                        dra = 0.0
+                        vdta = 0.0
+                        axa = 0.0
+                        aya = 0.0
+                        aza = 0.0
+                        if SPS:
+                            gxx = 0.0
+                            gyy = 0.0
+                            gzz = 0.0
+                            gxy = 0.0
+                            gxz = 0.0
+                            gyz = 0.0
+                        for r in range(nr):
+                            b0 = rs[r]
+                            b1 = re[r]
+                            # the image of a that the range's particles see
+                            xi = xa + sxa[r] if PX else xa
+                            yi = ya + sya[r] if PY else ya
+                            zi = za + sza[r] if PZ else za
+                            for b in range(b0, b1):
+                                kb = kind[b]
+                                fluid_b = kb == FLUID
+                                if not (fluid_a or fluid_b):
+                                    continue   # walls and bodies do not interact with each other
+                                ddx = xi - X[b]
+                                ddy = yi - Y[b]
+                                ddz = zi - Z[b]
+                                r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                                if r2 >= four_h2:
+                                    continue
+                                fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
+                                frx = fac * ddx
+                                fry = fac * ddy
+                                frz = fac * ddz
+                                dvx = vxa - VX[b]
+                                dvy = vya - VY[b]
+                                dvz = vza - VZ[b]
+                                rhob = RHO[b]
+                                pb = PR[b]
+                                inv_rhob = IRHO[b]
+                                # 1/(r^2+eta^2) and 1/(rho_a+rho_b) from one division
+                                r2e = r2 + eta2
+                                rho_sum = rhoa + rhob
+                                d_inv = 1.0 / (r2e * rho_sum)
+                                inv_r2e = d_inv * rho_sum
+                                inv_rho_sum = d_inv * r2e
+                                vdotr = dvx * ddx + dvy * ddy + dvz * ddz
+                                vdotgw = dvx * frx + dvy * fry + dvz * frz
+                                both = fluid_a and fluid_b
+                                # continuity: each side with its own density ratio
+                                drho_a = continuity(m, vdotgw, rhoa, inv_rhob)
+                                drho_b = continuity(m, vdotgw, rhob, inv_rhoa)
+                                if DDT == DDT_MOLTENI:
+                                    if both:
+                                        drho_a += diffusion_molteni(khcs, m, rhoa, rhob, inv_rhob,
+                                                                    fac * r2, inv_r2e)
+                                        drho_b += diffusion_molteni(khcs, m, rhob, rhoa, inv_rhoa,
+                                                                    fac * r2, inv_r2e)
+                                elif DDT == DDT_FOURTAKAS:
+                                    if both:
+                                        dh = -hyd * (gx * ddx + gy * ddy + gz * ddz)
+                                        drho_a += diffusion_fourtakas(khcs, m, rhoa, rhob, inv_rhob,
+                                                                      fac * r2, inv_r2e, dh)
+                                        drho_b += diffusion_fourtakas(khcs, m, rhob, rhoa, inv_rhoa,
+                                                                      fac * r2, inv_r2e, -dh)
+                                # momentum: the pair force on a; b gets its opposite
+                                vf = 1.0 if both else bfac
+                                pv = 0.0
+                                if VISC == VISC_ARTIFICIAL:
+                                    pv = vf * artificial_viscosity(m, ah, vdotr, inv_r2e,
+                                                                   inv_rho_sum)
+                                pf = pressure_gradient(m, pa, pb, inv_rhoa, inv_rhob) + pv
+                                fx = pf * frx
+                                fy = pf * fry
+                                fz = pf * frz
+                                lvx = 0.0
+                                lvy = 0.0
+                                lvz = 0.0
+                                if VISC != VISC_ARTIFICIAL:
+                                    lv = vf * laminar_viscosity(m, four_nu, fac * r2, inv_r2e,
+                                                                inv_rho_sum)
+                                    lvx = lv * dvx
+                                    lvy = lv * dvy
+                                    lvz = lv * dvz
+                                    fx += lvx
+                                    fy += lvy
+                                    fz += lvz
+                                if SPS:
+                                    if both:   # sub-particle stress and velocity gradient
+                                        sxx = tau[a, 0] + tau[b, 0]
+                                        syy = tau[a, 1] + tau[b, 1]
+                                        szz = tau[a, 2] + tau[b, 2]
+                                        sxy = tau[a, 3] + tau[b, 3]
+                                        sxz = tau[a, 4] + tau[b, 4]
+                                        syz = tau[a, 5] + tau[b, 5]
+                                        fx += m * (sxx * frx + sxy * fry + sxz * frz)
+                                        fy += m * (sxy * frx + syy * fry + syz * frz)
+                                        fz += m * (sxz * frx + syz * fry + szz * frz)
+                                        qxx = -m * dvx * frx
+                                        qyy = -m * dvy * fry
+                                        qzz = -m * dvz * frz
+                                        qxy = -m * (dvx * fry + dvy * frx)
+                                        qxz = -m * (dvx * frz + dvz * frx)
+                                        qyz = -m * (dvy * frz + dvz * fry)
+                                        gxx += qxx * inv_rhob
+                                        gyy += qyy * inv_rhob
+                                        gzz += qzz * inv_rhob
+                                        gxy += qxy * inv_rhob
+                                        gxz += qxz * inv_rhob
+                                        gyz += qyz * inv_rhob
+                                        gv[b, 0] += qxx * inv_rhoa
+                                        gv[b, 1] += qyy * inv_rhoa
+                                        gv[b, 2] += qzz * inv_rhoa
+                                        gv[b, 3] += qxy * inv_rhoa
+                                        gv[b, 4] += qxz * inv_rhoa
+                                        gv[b, 5] += qyz * inv_rhoa
+                                w = abs(vdotr) * inv_r2e
+                                body_b = BODIES and kb == BODY
+                                bx = fx
+                                by = fy
+                                bz = fz
+                                if BODY_DYNAMIC:
+                                    if body_a or body_b:
+                                        # the body's side: the pressures less the still water's
+                                        ph = rho0 * (gx * X[b] + gy * Y[b] + gz * Z[b]) - hconst
+                                        pb_dyn = pb - (ph if ph > 0.0 else 0.0)
+                                        pfd = pressure_gradient(m, pa_dyn, pb_dyn, inv_rhoa,
+                                                                inv_rhob) + pv
+                                        bx = pfd * frx + lvx
+                                        by = pfd * fry + lvy
+                                        bz = pfd * frz + lvz
+                                dra += drho_a
+                                if w > vdta:
+                                    vdta = w
+                                if fluid_a:
+                                    axa += fx
+                                    aya += fy
+                                    aza += fz
+                                elif body_a:
+                                    axa += bx
+                                    aya += by
+                                    aza += bz
+                                A[b, 3] += drho_b
+                                if w > A[b, 4]:
+                                    A[b, 4] = w
+                                if fluid_b:
+                                    A[b, 0] -= fx
+                                    A[b, 1] -= fy
+                                    A[b, 2] -= fz
+                                elif body_b:
+                                    A[b, 0] -= bx
+                                    A[b, 1] -= by
+                                    A[b, 2] -= bz
+                        A[a, 0] += axa
+                        A[a, 1] += aya
+                        A[a, 2] += aza
+                        A[a, 3] += dra
+                        if vdta > A[a, 4]:
+                            A[a, 4] = vdta
+                        if SPS:
+                            if fluid_a:
+                                gv[a, 0] += gxx
+                                gv[a, 1] += gyy
+                                gv[a, 2] += gzz
+                                gv[a, 3] += gxy
+                                gv[a, 4] += gxz
+                                gv[a, 5] += gyz
+
+    @nb.njit(cache=True, parallel=parallel, nogil=True, error_model="numpy")
+    def interact(n, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa):
+        _parallel_build = PARALLEL  # noqa: F841 (see above)
+        # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
+        # array per field, in soa, the binning's scratch buffer, so no memory is added) with
+        # 1/rho beside them: the divider, not the arithmetic, limits the pair loop on this
+        # CPU, and a pair divides once (docs/fluid.md, Performance).
+        gx = par[P_GX]
+        gy = par[P_GY]
+        gz = par[P_GZ]
+        for i in nb.prange(n):
+            for j in range(8):
+                soa[j, i] = S[i, j]
+            soa[8, i] = 1.0 / S[i, 6]
+            fluid = kind[i] == FLUID
+            A[i, 0] = gx if fluid else 0.0
+            A[i, 1] = gy if fluid else 0.0
+            A[i, 2] = gz if fluid else 0.0
+            A[i, 3] = 0.0
+            A[i, 4] = 0.0
+            if SPS:
+                for j in range(6):
+                    gv[i, j] = 0.0
+        # Each pair once, its terms added to both particles. Race-free on several threads by
+        # colouring: slabs along x at least 2 REACH cells wide, even ones first, then odd
+        # ones; a slab's pairs reach at most REACH cells beyond it, so two slabs of one
+        # colour never write to the same particle.
+        nx = ng[0]
+        nslab = 1   # the slabs in use: slabs[nslab] is the last column's end
+        while slabs[nslab] < nx:
+            nslab += 1
+        if nslab == 1:
+            slab(0, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
+        else:
+            for colour in range(2):
+                for t in nb.prange(nslab // 2):
+                    slab(2 * t + colour, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
 
     return interact
 
@@ -440,10 +472,10 @@ def _make_bin_sort(px, py, pz):
 
     @nb.njit(cache=True, nogil=True)
     def bin_sort(n, S, S0, with_s0, kind, ids, tau, with_tau, cell, perm, counts, cstart,
-                 cellid, scratch, iscratch, dmin, dmax, icell, ng, lg, par, seg):
+                 cellid, scratch, iscratch, dmin, dmax, icell, ng, lg, par, slabs):
         """Wrap periodic axes, bin by cell, drop particles outside the domain (sorted to the
         end, counted), reorder every per-particle array by cell, refresh pressure (EOS),
-        and split the particles into len(seg)-1 segments of equal estimated work.
+        and cut the cell columns into len(slabs)-1 slabs of equal estimated work.
         Returns (n_kept, fluid_removed, boundary_removed, non_finite)."""
         nx = ng[0]
         ny = ng[1]
@@ -533,23 +565,31 @@ def _make_bin_sort(px, py, pz):
         for k in range(kept):
             kind[k] = iscratch[k]
             cellid[k] = cell[perm[k]]
-        # equal-work segments over the cell-sorted order (not a static split by index, which
-        # would hand one thread the cheap wall-only cells)
-        nseg = seg.shape[0] - 1
-        total = 0.0
-        for k in range(kept):
-            total += W_BOUND if kind[k] == BOUND else W_FLUID
-        seg[0] = 0
-        acc = 0.0
-        t = 1
-        for k in range(kept):
-            acc += W_BOUND if kind[k] == BOUND else W_FLUID
-            while t < nseg and acc >= total * t / nseg:
-                seg[t] = k + 1
-                t += 1
-        while t <= nseg:
-            seg[t] = kept
-            t += 1
+        # the slabs of the pair loop's colouring: columns of cells along x, cut where the
+        # estimated work reaches an equal share, each at least SLAB_MIN columns wide; their
+        # number depends on the grid alone, not on the thread count, so that every thread
+        # count sums each particle's terms in one order (bit-identical results)
+        nslab = min(slabs.shape[0] - 1, nx // SLAB_MIN)
+        nslab -= nslab % 2
+        slabs[0] = 0
+        for t in range(1, slabs.shape[0]):
+            slabs[t] = nx
+        if nslab >= 2:
+            colw = np.zeros(nx)
+            total = 0.0
+            for k in range(kept):
+                w = W_BOUND if kind[k] == BOUND else W_FLUID
+                colw[cellid[k] % nx] += w
+                total += w
+            acc = 0.0
+            ix = 0
+            for t in range(1, nslab):
+                while ix < nx and acc < total * t / nslab:
+                    acc += colw[ix]
+                    ix += 1
+                lo = slabs[t - 1] + SLAB_MIN
+                hi = nx - (nslab - t) * SLAB_MIN
+                slabs[t] = min(max(ix, lo), hi)
         return kept, fl_rm, bd_rm, nonfinite
 
     return bin_sort
