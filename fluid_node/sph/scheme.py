@@ -49,9 +49,10 @@ REACH = 2
 # axis each cell of a row is its own range
 NHALF = (2 * REACH + 1) * (REACH + (2 * REACH + 1) * REACH + 1)
 # the pair loop's colouring (see interact): at most N_SLABS slabs, each at least SLAB_MIN
-# cell columns wide; 16 of each colour keep 2-16 threads busy
-SLAB_MIN = 2 * REACH
-N_SLABS = 32
+# cells wide along its axis. A slab's pairs write REACH cells either side of it along x and
+# y (the forward half of the neighbour rows spans the whole row), but only forward along z.
+SLAB_MIN = (2 * REACH, 2 * REACH, REACH)
+N_SLABS = 64
 
 # LLVM may fuse multiply-adds and use reciprocals in the pair loop; no 'nnan'/'ninf', so
 # non-finite values still propagate to the divergence checks
@@ -125,8 +126,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
     # divisor is a density or a sum of squares plus eta^2), so the pair loop has no exit path.
     @nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
     def slab(s, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa):
-        """Every pair with a particle in slab s (columns slabs[s]..slabs[s+1]) and the other
-        in a forward cell, evaluated once: the terms go to both particles."""
+        """Every pair with a particle in slab s (cells slabs[2 + s] to slabs[3 + s] along axis
+        slabs[0]) and the other in a forward cell, evaluated once: the terms go to both."""
         X = soa[0]
         Y = soa[1]
         Z = soa[2]
@@ -157,15 +158,21 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         gz = par[P_GZ]
         rho0 = par[P_RHO0]
         hconst = par[P_HCONST]
-        x0 = slabs[s]
-        x1 = slabs[s + 1]
+        axis = slabs[0]
+        x0, x1, y0, y1, z0, z1 = 0, nx, 0, ny, 0, nz
+        if axis == 0:
+            x0, x1 = slabs[2 + s], slabs[3 + s]
+        elif axis == 1:
+            y0, y1 = slabs[2 + s], slabs[3 + s]
+        else:
+            z0, z1 = slabs[2 + s], slabs[3 + s]
         rs = np.empty(NHALF, np.int64)
         re = np.empty(NHALF, np.int64)
         sxa = np.zeros(NHALF)
         sya = np.zeros(NHALF)
         sza = np.zeros(NHALF)
-        for cz in range(nz):
-            for cy in range(ny):
+        for cz in range(z0, z1):
+            for cy in range(y0, y1):
                 crow = (cz * ny + cy) * nx
                 for cx in range(x0, x1):
                     for a in range(cstart[crow + cx], cstart[crow + cx + 1]):
@@ -411,7 +418,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 gv[a, 5] += gyz
 
     @nb.njit(cache=True, parallel=parallel, nogil=True, error_model="numpy")
-    def interact(n, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa):
+    def interact(n, threads, S, kind, cstart, ng, lg, par, slabs, slab_work, A, tau, gv,
+                 soa):
         _parallel_build = PARALLEL  # noqa: F841 (see above)
         # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
         # array per field, in soa, the binning's scratch buffer, so no memory is added) with
@@ -434,19 +442,36 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 for j in range(6):
                     gv[i, j] = 0.0
         # Each pair once, its terms added to both particles. Race-free on several threads by
-        # colouring: slabs along x at least 2 REACH cells wide, even ones first, then odd
-        # ones; a slab's pairs reach at most REACH cells beyond it, so two slabs of one
-        # colour never write to the same particle.
-        nx = ng[0]
-        nslab = 1   # the slabs in use: slabs[nslab] is the last column's end
-        while slabs[nslab] < nx:
-            nslab += 1
-        if nslab == 1:
+        # colouring: slabs of cells (see bin_sort) wide enough that a slab's pairs, which
+        # reach REACH cells beyond it, never touch the next slab but one; the even slabs run
+        # first, then the odd ones, each colour split among the threads in runs of equal
+        # estimated work. Within a colour no two slabs write to one particle, so the order
+        # of a particle's terms, and the result, do not depend on the thread count.
+        nslab = slabs[1]
+        if nslab <= 1:
             slab(0, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
-        else:
-            for colour in range(2):
-                for t in nb.prange(nslab // 2):
-                    slab(2 * t + colour, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
+            return
+        nt = threads if PARALLEL else 1
+        runs = np.empty(nt + 1, np.int64)
+        for colour in range(2):
+            ncol = (nslab - colour + 1) // 2      # slabs colour, colour + 2, ...
+            total = 0.0
+            for k in range(ncol):
+                total += slab_work[2 * k + colour]
+            runs[0] = 0
+            acc = 0.0
+            t = 1
+            for k in range(ncol):
+                acc += slab_work[2 * k + colour]
+                while t < nt and acc >= total * t / nt:
+                    runs[t] = k + 1
+                    t += 1
+            while t <= nt:
+                runs[t] = ncol
+                t += 1
+            for t in nb.prange(nt):
+                for k in range(runs[t], runs[t + 1]):
+                    slab(2 * k + colour, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
 
     return interact
 
@@ -472,7 +497,7 @@ def _make_bin_sort(px, py, pz):
 
     @nb.njit(cache=True, nogil=True)
     def bin_sort(n, S, S0, with_s0, kind, ids, tau, with_tau, cell, perm, counts, cstart,
-                 cellid, scratch, iscratch, dmin, dmax, icell, ng, lg, par, slabs):
+                 cellid, scratch, iscratch, dmin, dmax, icell, ng, lg, par, slabs, slab_work):
         """Wrap periodic axes, bin by cell, drop particles outside the domain (sorted to the
         end, counted), reorder every per-particle array by cell, refresh pressure (EOS),
         and cut the cell columns into len(slabs)-1 slabs of equal estimated work.
@@ -565,31 +590,63 @@ def _make_bin_sort(px, py, pz):
         for k in range(kept):
             kind[k] = iscratch[k]
             cellid[k] = cell[perm[k]]
-        # the slabs of the pair loop's colouring: columns of cells along x, cut where the
-        # estimated work reaches an equal share, each at least SLAB_MIN columns wide; their
-        # number depends on the grid alone, not on the thread count, so that every thread
-        # count sums each particle's terms in one order (bit-identical results)
-        nslab = min(slabs.shape[0] - 1, nx // SLAB_MIN)
-        nslab -= nslab % 2
-        slabs[0] = 0
-        for t in range(1, slabs.shape[0]):
-            slabs[t] = nx
-        if nslab >= 2:
-            colw = np.zeros(nx)
-            total = 0.0
-            for k in range(kept):
-                w = W_BOUND if kind[k] == BOUND else W_FLUID
-                colw[cellid[k] % nx] += w
-                total += w
-            acc = 0.0
-            ix = 0
-            for t in range(1, nslab):
-                while ix < nx and acc < total * t / nslab:
-                    acc += colw[ix]
-                    ix += 1
-                lo = slabs[t - 1] + SLAB_MIN
-                hi = nx - (nslab - t) * SLAB_MIN
-                slabs[t] = min(max(ix, lo), hi)
+        # the slabs of the pair loop's colouring (see interact): cells cut along the axis on
+        # which the fluid spans the most slabs, at least SLAB_MIN[axis] cells wide, where the
+        # estimated work reaches an equal share. They depend on the particles alone, not on
+        # the thread count. slabs = [axis, count, cut_0 = 0, ..., cut_count = n_axis].
+        colw = np.zeros(nx + ny + nz)          # work per x column, y column, z layer
+        colf = np.zeros(nx + ny + nz, np.int64)     # fluid particles in each
+        for k in range(kept):
+            c = cellid[k]
+            fluid = kind[k] == FLUID
+            w = W_FLUID if fluid else W_BOUND
+            colw[c % nx] += w
+            colw[nx + (c // nx) % ny] += w
+            colw[nx + ny + c // (nx * ny)] += w
+            if fluid:
+                colf[c % nx] += 1
+                colf[nx + (c // nx) % ny] += 1
+                colf[nx + ny + c // (nx * ny)] += 1
+        axis = 0
+        best = -1
+        off = 0
+        for ax in range(3):
+            na = ng[ax]
+            spanned = 0                         # cells along the axis that hold fluid
+            for i in range(na):
+                if colf[off + i] > 0:
+                    spanned += 1
+            count = min(spanned // SLAB_MIN[ax], slab_work.shape[0], na // SLAB_MIN[ax])
+            if count > best:
+                best, axis = count, ax
+            off += na
+        nslab = best - best % 2
+        na = ng[axis]
+        off = 0 if axis == 0 else (nx if axis == 1 else nx + ny)
+        wmin = SLAB_MIN[axis]
+        slabs[0] = axis
+        if nslab < 2:
+            nslab = 1
+        slabs[1] = nslab
+        slabs[2] = 0
+        slabs[2 + nslab] = na
+        total = 0.0
+        for i in range(na):
+            total += colw[off + i]
+        acc = 0.0
+        i = 0
+        for t in range(1, nslab):
+            while i < na and acc < total * t / nslab:
+                acc += colw[off + i]
+                i += 1
+            lo = slabs[1 + t] + wmin
+            hi = na - (nslab - t) * wmin
+            slabs[2 + t] = min(max(i, lo), hi)
+        for t in range(nslab):
+            w = 0.0
+            for i in range(slabs[2 + t], slabs[3 + t]):
+                w += colw[off + i]
+            slab_work[t] = w
         return kept, fl_rm, bd_rm, nonfinite
 
     return bin_sort

@@ -183,7 +183,9 @@ class FluidSolver:
         self._iscratch = np.empty(n, np.int64)
         self._counts = np.empty(ncells + 1, np.int64)
         self._cstart = np.empty(ncells + 2, np.int64)
-        self._slabs = np.zeros(sc.N_SLABS + 1, np.int64)   # the pair loop's colouring
+        # the pair loop's colouring: [axis, count, cuts...] and each slab's estimated work
+        self._slabs = np.zeros(sc.N_SLABS + 3, np.int64)
+        self._slab_work = np.zeros(sc.N_SLABS)
         self._per = np.array(periodic, np.int64)
 
         par = np.zeros(sc.N_PAR)
@@ -544,7 +546,7 @@ class FluidSolver:
             self.n, self.S, self.S0, with_s0, self.kind, self.ids, self.tau,
             self.features.visc == sc.VISC_LAMINAR_SPS, self._cell, self._perm, self._counts,
             self._cstart, self._cellid, self._scratch, self._iscratch, self.dmin, self.dmax,
-            self._icell, self._ng, self._lg, self._par, self._slabs)
+            self._icell, self._ng, self._lg, self._par, self._slabs, self._slab_work)
         if bad:
             self._fail("nonfinite", f"{bad} particles have non-finite positions")
         self.n = kept
@@ -555,8 +557,9 @@ class FluidSolver:
                 f"domain (limit {self._max_lost:.1%})")
 
     def _interact(self):
-        self.k.interact(self.n, self.S, self.kind, self._cstart, self._ng, self._lg,
-                        self._par, self._slabs, self.A, self.tau, self.gv, self._soa)
+        self.k.interact(self.n, self.threads, self.S, self.kind, self._cstart, self._ng,
+                        self._lg, self._par, self._slabs, self._slab_work, self.A, self.tau,
+                        self.gv, self._soa)
         if self._point_forces is not None:
             pts, f = self._point_forces
             self._point_dry = sc.spread_point_forces(
