@@ -122,10 +122,104 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
     # the body must capture PARALLEL, or the serial and parallel builds share one cache entry
     PARALLEL = bool(parallel)
 
+    @nb.njit(cache=True, inline="always", error_model="numpy")
+    def forward_ranges(a, cx, cy, cz, xa, ya, za, cstart, ng, lg, dmin, csize, four_h2, rs, re,
+                       sxa, sya, sza):
+        """The forward half of a's neighbour cells as index ranges (with the periodic image
+        shift of each): rows above (dz > 0), rows beside in the same layer (dy > 0) and, in
+        a's own row, the particles after a (cells are sorted along x, so a row is one range).
+        Rows wholly beyond 2h of a are left out, and each row is cut to the cells within 2h
+        along x, so fewer far candidates are tested. Returns the number of ranges."""
+        nx = ng[0]
+        ny = ng[1]
+        nz = ng[2]
+        csx = csize[0]
+        csy = csize[1]
+        csz = csize[2]
+        # a's place in its cell (clamped: a particle on the domain's far face may sit just
+        # past its cell, and a gap must never be over-estimated)
+        lxa = min(max(xa - dmin[0] - cx * csx, 0.0), csx)
+        lya = min(max(ya - dmin[1] - cy * csy, 0.0), csy)
+        lza = min(max(za - dmin[2] - cz * csz, 0.0), csz)
+        # gaps are shortened by a hair so that rounding never drops a neighbour
+        hair = 1e-9 * csx
+        nr = 0
+        for dz in range(0, REACH + 1):
+            iz = cz + dz
+            shz = 0.0
+            if PZ:
+                if iz >= nz:
+                    iz -= nz
+                    shz = -lg[2]
+            elif iz >= nz:
+                continue
+            ez = max(dz * csz - lza - hair, 0.0) if dz > 0 else 0.0
+            for dy in range(-REACH, REACH + 1):
+                if TWO_D and dy != 0:
+                    continue
+                if dz == 0 and dy < 0:
+                    continue
+                own = dz == 0 and dy == 0
+                iy = cy + dy
+                shy = 0.0
+                if PY:
+                    if iy < 0:
+                        iy += ny
+                        shy = lg[1]
+                    elif iy >= ny:
+                        iy -= ny
+                        shy = -lg[1]
+                elif iy < 0 or iy >= ny:
+                    continue
+                if dy > 0:
+                    ey = max(dy * csy - lya - hair, 0.0)
+                elif dy < 0:
+                    ey = max(lya + (-dy - 1) * csy - hair, 0.0)
+                else:
+                    ey = 0.0
+                rem = four_h2 - ey * ey - ez * ez
+                if rem <= 0.0:
+                    continue        # the whole row lies beyond 2h
+                rx = math.sqrt(rem)
+                lo = int(math.floor((lxa - rx) / csx))
+                hi = int(math.floor((lxa + rx) / csx))
+                lo = max(lo, -REACH)
+                hi = min(hi, REACH)
+                if own:
+                    lo = 0
+                row = (iz * ny + iy) * nx
+                if PX:
+                    for dx in range(lo, hi + 1):
+                        ix = cx + dx
+                        shx = 0.0
+                        if ix < 0:
+                            ix += nx
+                            shx = lg[0]
+                        elif ix >= nx:
+                            ix -= nx
+                            shx = -lg[0]
+                        rs[nr] = a + 1 if own and dx == 0 else cstart[row + ix]
+                        re[nr] = cstart[row + ix + 1]
+                        sxa[nr] = shx
+                        sya[nr] = shy
+                        sza[nr] = shz
+                        nr += 1
+                else:
+                    xs = max(cx + lo, 0)
+                    xe = min(cx + hi, nx - 1)
+                    if xe < xs:
+                        continue
+                    rs[nr] = a + 1 if own else cstart[row + xs]
+                    re[nr] = cstart[row + xe + 1]
+                    sya[nr] = shy
+                    sza[nr] = shz
+                    nr += 1
+        return nr
+
     # error_model="numpy": a division is not checked for zero (there is none to raise: every
     # divisor is a density or a sum of squares plus eta^2), so the pair loop has no exit path.
     @nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
-    def slab(s, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa):
+    def slab(s, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa):
         """Every pair with a particle in slab s (cells slabs[2 + s] to slabs[3 + s] along axis
         slabs[0]) and the other in a forward cell, evaluated once: the terms go to both."""
         X = soa[0]
@@ -178,63 +272,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                     for a in range(cstart[crow + cx], cstart[crow + cx + 1]):
                         ka = kind[a]
                         fluid_a = ka == FLUID
-                        # the forward half of the neighbour cells: rows above (dz > 0), rows
-                        # beside in the same layer (dy > 0) and, in a's own row, the particles
-                        # after a (cells are sorted along x, so one range)
-                        nr = 0
-                        for dz in range(0, REACH + 1):
-                            iz = cz + dz
-                            shz = 0.0
-                            if PZ:
-                                if iz >= nz:
-                                    iz -= nz
-                                    shz = -lz
-                            elif iz >= nz:
-                                continue
-                            for dy in range(-REACH, REACH + 1):
-                                if TWO_D and dy != 0:
-                                    continue
-                                if dz == 0 and dy < 0:
-                                    continue
-                                own = dz == 0 and dy == 0
-                                iy = cy + dy
-                                shy = 0.0
-                                if PY:
-                                    if iy < 0:
-                                        iy += ny
-                                        shy = ly
-                                    elif iy >= ny:
-                                        iy -= ny
-                                        shy = -ly
-                                elif iy < 0 or iy >= ny:
-                                    continue
-                                row = (iz * ny + iy) * nx
-                                if PX:
-                                    for dx in range(-REACH, REACH + 1):
-                                        if own and dx < 0:
-                                            continue
-                                        ix = cx + dx
-                                        shx = 0.0
-                                        if ix < 0:
-                                            ix += nx
-                                            shx = lx
-                                        elif ix >= nx:
-                                            ix -= nx
-                                            shx = -lx
-                                        rs[nr] = a + 1 if own and dx == 0 else cstart[row + ix]
-                                        re[nr] = cstart[row + ix + 1]
-                                        sxa[nr] = shx
-                                        sya[nr] = shy
-                                        sza[nr] = shz
-                                        nr += 1
-                                else:
-                                    xs = cx - REACH if cx > REACH else 0
-                                    xe = cx + REACH if cx < nx - 1 - REACH else nx - 1
-                                    rs[nr] = a + 1 if own else cstart[row + xs]
-                                    re[nr] = cstart[row + xe + 1]
-                                    sya[nr] = shy
-                                    sza[nr] = shz
-                                    nr += 1
+                        nr = forward_ranges(a, cx, cy, cz, X[a], Y[a], Z[a], cstart, ng, lg,
+                                            dmin, csize, four_h2, rs, re, sxa, sya, sza)
                         xa = X[a]
                         ya = Y[a]
                         za = Z[a]
@@ -418,8 +457,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 gv[a, 5] += gyz
 
     @nb.njit(cache=True, parallel=parallel, nogil=True, error_model="numpy")
-    def interact(n, threads, S, kind, cstart, ng, lg, par, slabs, slab_work, A, tau, gv,
-                 soa):
+    def interact(n, threads, S, kind, cstart, ng, lg, dmin, csize, par, slabs, slab_work, A, tau,
+                 gv, soa):
         _parallel_build = PARALLEL  # noqa: F841 (see above)
         # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
         # array per field, in soa, the binning's scratch buffer, so no memory is added) with
@@ -449,7 +488,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         # of a particle's terms, and the result, do not depend on the thread count.
         nslab = slabs[1]
         if nslab <= 1:
-            slab(0, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
+            slab(0, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa)
             return
         nt = threads if PARALLEL else 1
         runs = np.empty(nt + 1, np.int64)
@@ -471,7 +510,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 t += 1
             for t in nb.prange(nt):
                 for k in range(runs[t], runs[t + 1]):
-                    slab(2 * k + colour, S, kind, cstart, ng, lg, par, slabs, A, tau, gv, soa)
+                    slab(2 * k + colour, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau,
+                         gv, soa)
 
     return interact
 

@@ -150,7 +150,7 @@ class FluidSolver:
             else:
                 ng[k] = max(1, int(math.ceil(length[k] / cmin)))
                 csize[k] = cmin
-        self._ng, self._lg, self._icell = ng, length.copy(), 1.0 / csize
+        self._ng, self._lg, self._icell, self._csize = ng, length.copy(), 1.0 / csize, csize
         ncells = int(ng.prod())
         if ncells > 2 ** 31:
             raise CaseError(f"{origin}: fluid.domain: {ncells} cells, the domain is too large "
@@ -558,8 +558,8 @@ class FluidSolver:
 
     def _interact(self):
         self.k.interact(self.n, self.threads, self.S, self.kind, self._cstart, self._ng,
-                        self._lg, self._par, self._slabs, self._slab_work, self.A, self.tau,
-                        self.gv, self._soa)
+                        self._lg, self.dmin, self._csize, self._par, self._slabs,
+                        self._slab_work, self.A, self.tau, self.gv, self._soa)
         if self._point_forces is not None:
             pts, f = self._point_forces
             self._point_dry = sc.spread_point_forces(
