@@ -3,13 +3,14 @@ and one function per pair term of the continuity and momentum equations.
 
 A scheme (scheme.py) composes these; adding a term means one function here and one call
 there. Conventions: r_ab = r_a - r_b, v_ab = v_a - v_b, and the kernel gradient is
-grad_a W_ab = fac * r_ab with `fac` from `wendland_fac` (no 1/r, so no division per pair).
-All are scalar functions on floats so LLVM inlines them into the pair loop. Divisions limit
-the pair loop on this project's CPUs (a division or square root takes several times a
-multiplication's throughput; docs/fluid.md, Performance), so the terms take the reciprocals
-a pair needs, which the caller computes once: inv_rho_a per particle, inv_rho_b per particle
-(read, not divided, per pair), and inv_r2e = 1/(r^2 + eta^2) and inv_rho_sum =
-1/(rho_a + rho_b) from one division per pair.
+grad_a W_ab = c_grad t3 r_ab with t3 from `wendland_t3` (no 1/r, so no division per pair).
+All are scalar functions on floats so LLVM inlines them into the pair loop, which runs
+scalar and is bound by the number of floating-point operations per pair (docs/fluid.md,
+Performance): the terms take the reciprocals a pair needs, which the caller computes once
+(inv_rho_a and inv_rho_b per particle, inv_r2e = 1/(r^2 + eta^2) and inv_rho_sum =
+1/(rho_a + rho_b) from one division per pair), and leave out the factor m c_grad that all of
+them share. Each pair is evaluated once (scheme.py): the continuity and diffusion terms are
+called for both sides, the momentum terms once, b getting the opposite force.
 """
 from __future__ import annotations
 
@@ -37,10 +38,11 @@ def wendland_w(q, alpha):
 
 
 @nb.njit(cache=True, inline="always")
-def wendland_fac(q, c_grad):
-    """grad W = fac * r_ab with fac = (dW/dr)/r = -5 aD (1 - q/2)^3 / h^2; c_grad = -5 aD / h^2."""
+def wendland_t3(q):
+    """grad_a W_ab = c_grad t3 r_ab with t3 = (1 - q/2)^3 and c_grad = -5 aD / h^2 (no 1/r, so
+    no division per pair); the pair terms below carry t3 and leave c_grad to the caller."""
     t = 1.0 - 0.5 * q
-    return c_grad * t * t * t
+    return t * t * t
 
 
 # ---------------------------------------------------------------- equation of state
@@ -58,51 +60,57 @@ def hydrostatic_density(depth, rho0, b_tait, g):
     return rho0 * (1.0 + rho0 * g * depth / b_tait) ** (1.0 / GAMMA)
 
 
-# ---------------------------------------------------------------- continuity terms
-@nb.njit(cache=True, inline="always")
-def continuity(m_b, vdotgw, rho_a, inv_rho_b):
-    """drho_a/dt += m_b (rho_a/rho_b) v_ab . grad W (DualSPHysics form)."""
-    return m_b * vdotgw * rho_a * inv_rho_b
-
-
-@nb.njit(cache=True, inline="always")
-def diffusion_molteni(kh_cs, m_b, rho_a, rho_b, inv_rho_b, rdotgw, inv_r2e):
-    """Molteni & Colagrossi (2009) delta-SPH: -2 delta h cs (rho_a/rho_b - 1) m_b r.gradW/(r^2+eta^2)
-    (DualSPHysics' DDT form); kh_cs = 2 delta h cs."""
-    return kh_cs * (rho_a - rho_b) * rdotgw * m_b * inv_rho_b * inv_r2e
-
+# ---------------------------------------------------------------- pair terms
+# Every particle has the same mass m, so the pair terms leave out the factor m c_grad that
+# they all share (c_grad from the kernel gradient): the scheme multiplies each particle's sums
+# by it once, after the pair loop, instead of every pair paying for it. Below, "gradW" is
+# t3 r_ab (grad_a W_ab / c_grad) and rdotgw = r_ab . gradW = t3 r^2.
 
 @nb.njit(cache=True, inline="always")
-def diffusion_fourtakas(kh_cs, m_b, rho_a, rho_b, inv_rho_b, rdotgw, inv_r2e, drho_hydro):
+def density_rate(rho_a, vdotgw, diffusion, inv_rho_b):
+    """Continuity, drho_a/dt = m (rho_a/rho_b) v_ab . grad W (DualSPHysics' form), plus the
+    density diffusion of the pair: (rho_a v_ab.gradW + diffusion) / rho_b."""
+    return (rho_a * vdotgw + diffusion) * inv_rho_b
+
+
+@nb.njit(cache=True, inline="always")
+def diffusion_molteni(kh_cs, rho_a, rho_b, rdotgw, inv_r2e):
+    """Molteni & Colagrossi (2009) delta-SPH, -2 delta h cs (rho_a/rho_b - 1) m r.gradW/(r^2+eta^2)
+    (DualSPHysics' DDT form), before the 1/rho_b of density_rate; kh_cs = 2 delta h cs.
+    Antisymmetric: b's term is minus a's."""
+    return kh_cs * (rho_a - rho_b) * rdotgw * inv_r2e
+
+
+@nb.njit(cache=True, inline="always")
+def diffusion_fourtakas(kh_cs, rho_a, rho_b, rdotgw, inv_r2e, drho_hydro):
     """Fourtakas et al. (2019): the diffusion acts on the dynamic density only,
-    -2 delta h cs ((rho_b - rho_a) - (rho_b^H - rho_a^H)) r.gradW m_b / (rho_b (r^2+eta^2)).
-    drho_hydro = rho_b^H - rho_a^H to first order (see scheme.py): no pow per pair."""
-    return -kh_cs * ((rho_b - rho_a) - drho_hydro) * rdotgw * m_b * inv_rho_b * inv_r2e
-
-
-# ---------------------------------------------------------------- momentum terms (factor of grad W)
-@nb.njit(cache=True, inline="always")
-def pressure_gradient(m_b, p_a, p_b, inv_rho_a, inv_rho_b):
-    """dv_a/dt += -m_b (P_a + P_b)/(rho_a rho_b) grad W: returns the factor of grad W."""
-    return -m_b * (p_a + p_b) * inv_rho_a * inv_rho_b
+    -2 delta h cs ((rho_b - rho_a) - (rho_b^H - rho_a^H)) r.gradW m / (rho_b (r^2+eta^2)),
+    before the 1/rho_b of density_rate. drho_hydro = rho_b^H - rho_a^H to first order (see
+    scheme.py): no pow per pair. Antisymmetric: b's term is minus a's."""
+    return kh_cs * ((rho_a - rho_b) + drho_hydro) * rdotgw * inv_r2e
 
 
 @nb.njit(cache=True, inline="always")
-def artificial_viscosity(m_b, alpha_h_cs, vdotr, inv_r2e, inv_rho_sum):
+def pressure_gradient(p_a, p_b, inv_rho_a, inv_rho_b):
+    """dv_a/dt += -m (P_a + P_b)/(rho_a rho_b) grad W: returns the factor of gradW."""
+    return -(p_a + p_b) * inv_rho_a * inv_rho_b
+
+
+@nb.njit(cache=True, inline="always")
+def artificial_viscosity(alpha_h_cs2, vdotr, inv_r2e, inv_rho_sum):
     """Monaghan (1992) with cbar = cs (as DualSPHysics): only approaching pairs (v.r < 0);
     Pi = -alpha cs mu / rhobar, mu = h v.r/(r^2+eta^2), rhobar = (rho_a + rho_b)/2;
-    returns -m_b Pi (factor of grad W)."""
+    returns -Pi, the factor of gradW (alpha_h_cs2 = 2 alpha h cs)."""
     if vdotr >= 0.0:
         return 0.0
-    mu = vdotr * inv_r2e  # h is folded into alpha_h_cs
-    return m_b * alpha_h_cs * mu * 2.0 * inv_rho_sum
+    return alpha_h_cs2 * vdotr * inv_r2e * inv_rho_sum
 
 
 @nb.njit(cache=True, inline="always")
-def laminar_viscosity(m_b, four_nu, rdotgw, inv_r2e, inv_rho_sum):
-    """Lo & Shao (2002): dv_a/dt += m_b 4 nu (r.gradW) v_ab / ((rho_a+rho_b)(r^2+eta^2));
+def laminar_viscosity(four_nu, rdotgw, inv_r2e, inv_rho_sum):
+    """Lo & Shao (2002): dv_a/dt += m 4 nu (r.gradW) v_ab / ((rho_a+rho_b)(r^2+eta^2));
     returns the factor of v_ab."""
-    return m_b * four_nu * rdotgw * inv_rho_sum * inv_r2e
+    return four_nu * rdotgw * inv_rho_sum * inv_r2e
 
 
 @nb.njit(cache=True, inline="always")

@@ -26,8 +26,8 @@ from functools import lru_cache
 import numba as nb
 import numpy as np
 
-from .physics import (artificial_viscosity, continuity, diffusion_fourtakas, diffusion_molteni,
-                      laminar_viscosity, pressure_gradient, sps_tau, tait_pressure, wendland_fac,
+from .physics import (artificial_viscosity, density_rate, diffusion_fourtakas, diffusion_molteni,
+                      laminar_viscosity, pressure_gradient, sps_tau, tait_pressure, wendland_t3,
                       wendland_w)
 
 FLUID = 0   # particle kinds (int8)
@@ -239,10 +239,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         lz = lg[2]
         inv_h = par[P_INV_H]
         four_h2 = par[P_FOUR_H2]
-        c_grad = par[P_CGRAD]
         eta2 = par[P_ETA2]
-        m = par[P_MASS]
-        ah = par[P_ALPHA_H_CS]
+        ah2 = 2.0 * par[P_ALPHA_H_CS]
         four_nu = par[P_FOUR_NU]
         khcs = par[P_KH_CS]
         hyd = par[P_HYD]
@@ -250,6 +248,10 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         gx = par[P_GX]
         gy = par[P_GY]
         gz = par[P_GZ]
+        # Fourtakas' hydrostatic density difference rho_b^H - rho_a^H = -(rho0/cs^2) g.r_ab
+        ghyd_x = -hyd * gx
+        ghyd_y = -hyd * gy
+        ghyd_z = -hyd * gz
         rho0 = par[P_RHO0]
         hconst = par[P_HCONST]
         axis = slabs[0]
@@ -294,6 +296,12 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                         aya = 0.0
                         aza = 0.0
                         if SPS:
+                            t0 = tau[a, 0]
+                            t1 = tau[a, 1]
+                            t2 = tau[a, 2]
+                            t3_ = tau[a, 3]
+                            t4 = tau[a, 4]
+                            t5 = tau[a, 5]
                             gxx = 0.0
                             gyy = 0.0
                             gzz = 0.0
@@ -311,17 +319,20 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 kb = kind[b]
                                 fluid_b = kb == FLUID
                                 if not (fluid_a or fluid_b):
-                                    continue   # walls and bodies do not interact with each other
+                                    continue   # walls and bodies do not interact
                                 ddx = xi - X[b]
                                 ddy = yi - Y[b]
                                 ddz = zi - Z[b]
                                 r2 = ddx * ddx + ddy * ddy + ddz * ddz
                                 if r2 >= four_h2:
                                     continue
-                                fac = wendland_fac(math.sqrt(r2) * inv_h, c_grad)
-                                frx = fac * ddx
-                                fry = fac * ddy
-                                frz = fac * ddz
+                                # gradW = grad_a W_ab / c_grad; every term below leaves out
+                                # the factor m c_grad, applied per particle after the loop
+                                t3 = wendland_t3(math.sqrt(r2) * inv_h)
+                                grx = t3 * ddx
+                                gry = t3 * ddy
+                                grz = t3 * ddz
+                                rdotgw = t3 * r2
                                 dvx = vxa - VX[b]
                                 dvy = vya - VY[b]
                                 dvz = vza - VZ[b]
@@ -335,39 +346,36 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 inv_r2e = d_inv * rho_sum
                                 inv_rho_sum = d_inv * r2e
                                 vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-                                vdotgw = dvx * frx + dvy * fry + dvz * frz
+                                vdotgw = dvx * grx + dvy * gry + dvz * grz
                                 both = fluid_a and fluid_b
-                                # continuity: each side with its own density ratio
-                                drho_a = continuity(m, vdotgw, rhoa, inv_rhob)
-                                drho_b = continuity(m, vdotgw, rhob, inv_rhoa)
+                                # continuity and diffusion, each side with its own densities
+                                # (the diffusion is antisymmetric and between fluid only)
+                                dd = 0.0
                                 if DDT == DDT_MOLTENI:
                                     if both:
-                                        drho_a += diffusion_molteni(khcs, m, rhoa, rhob, inv_rhob,
-                                                                    fac * r2, inv_r2e)
-                                        drho_b += diffusion_molteni(khcs, m, rhob, rhoa, inv_rhoa,
-                                                                    fac * r2, inv_r2e)
+                                        dd = diffusion_molteni(khcs, rhoa, rhob, rdotgw, inv_r2e)
                                 elif DDT == DDT_FOURTAKAS:
                                     if both:
-                                        dh = -hyd * (gx * ddx + gy * ddy + gz * ddz)
-                                        drho_a += diffusion_fourtakas(khcs, m, rhoa, rhob, inv_rhob,
-                                                                      fac * r2, inv_r2e, dh)
-                                        drho_b += diffusion_fourtakas(khcs, m, rhob, rhoa, inv_rhoa,
-                                                                      fac * r2, inv_r2e, -dh)
+                                        dd = diffusion_fourtakas(khcs, rhoa, rhob, rdotgw, inv_r2e,
+                                                                 ghyd_x * ddx + ghyd_y * ddy
+                                                                 + ghyd_z * ddz)
+                                drho_a = density_rate(rhoa, vdotgw, dd, inv_rhob)
+                                drho_b = density_rate(rhob, vdotgw, -dd, inv_rhoa)
                                 # momentum: the pair force on a; b gets its opposite
                                 vf = 1.0 if both else bfac
                                 pv = 0.0
                                 if VISC == VISC_ARTIFICIAL:
-                                    pv = vf * artificial_viscosity(m, ah, vdotr, inv_r2e,
+                                    pv = vf * artificial_viscosity(ah2, vdotr, inv_r2e,
                                                                    inv_rho_sum)
-                                pf = pressure_gradient(m, pa, pb, inv_rhoa, inv_rhob) + pv
-                                fx = pf * frx
-                                fy = pf * fry
-                                fz = pf * frz
+                                pf = pressure_gradient(pa, pb, inv_rhoa, inv_rhob) + pv
+                                fx = pf * grx
+                                fy = pf * gry
+                                fz = pf * grz
                                 lvx = 0.0
                                 lvy = 0.0
                                 lvz = 0.0
                                 if VISC != VISC_ARTIFICIAL:
-                                    lv = vf * laminar_viscosity(m, four_nu, fac * r2, inv_r2e,
+                                    lv = vf * laminar_viscosity(four_nu, rdotgw, inv_r2e,
                                                                 inv_rho_sum)
                                     lvx = lv * dvx
                                     lvy = lv * dvy
@@ -377,21 +385,23 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                     fz += lvz
                                 if SPS:
                                     if both:   # sub-particle stress and velocity gradient
-                                        sxx = tau[a, 0] + tau[b, 0]
-                                        syy = tau[a, 1] + tau[b, 1]
-                                        szz = tau[a, 2] + tau[b, 2]
-                                        sxy = tau[a, 3] + tau[b, 3]
-                                        sxz = tau[a, 4] + tau[b, 4]
-                                        syz = tau[a, 5] + tau[b, 5]
-                                        fx += m * (sxx * frx + sxy * fry + sxz * frz)
-                                        fy += m * (sxy * frx + syy * fry + syz * frz)
-                                        fz += m * (sxz * frx + syz * fry + szz * frz)
-                                        qxx = -m * dvx * frx
-                                        qyy = -m * dvy * fry
-                                        qzz = -m * dvz * frz
-                                        qxy = -m * (dvx * fry + dvy * frx)
-                                        qxz = -m * (dvx * frz + dvz * frx)
-                                        qyz = -m * (dvy * frz + dvz * fry)
+                                        sxx = t0 + tau[b, 0]
+                                        syy = t1 + tau[b, 1]
+                                        szz = t2 + tau[b, 2]
+                                        sxy = t3_ + tau[b, 3]
+                                        sxz = t4 + tau[b, 4]
+                                        syz = t5 + tau[b, 5]
+                                        fx += sxx * grx + sxy * gry + sxz * grz
+                                        fy += sxy * grx + syy * gry + syz * grz
+                                        fz += sxz * grx + syz * gry + szz * grz
+                                        # -(v_ab (x) gradW), symmetrised; each side times the
+                                        # other's 1/rho
+                                        qxx = -dvx * grx
+                                        qyy = -dvy * gry
+                                        qzz = -dvz * grz
+                                        qxy = -(dvx * gry + dvy * grx)
+                                        qxz = -(dvx * grz + dvz * grx)
+                                        qyz = -(dvy * grz + dvz * gry)
                                         gxx += qxx * inv_rhob
                                         gyy += qyy * inv_rhob
                                         gzz += qzz * inv_rhob
@@ -414,11 +424,11 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                         # the body's side: the pressures less the still water's
                                         ph = rho0 * (gx * X[b] + gy * Y[b] + gz * Z[b]) - hconst
                                         pb_dyn = pb - (ph if ph > 0.0 else 0.0)
-                                        pfd = pressure_gradient(m, pa_dyn, pb_dyn, inv_rhoa,
+                                        pfd = pressure_gradient(pa_dyn, pb_dyn, inv_rhoa,
                                                                 inv_rhob) + pv
-                                        bx = pfd * frx + lvx
-                                        by = pfd * fry + lvy
-                                        bz = pfd * frz + lvz
+                                        bx = pfd * grx + lvx
+                                        by = pfd * gry + lvy
+                                        bz = pfd * grz + lvz
                                 dra += drho_a
                                 if w > vdta:
                                     vdta = w
@@ -462,8 +472,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         _parallel_build = PARALLEL  # noqa: F841 (see above)
         # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
         # array per field, in soa, the binning's scratch buffer, so no memory is added) with
-        # 1/rho beside them: the divider, not the arithmetic, limits the pair loop on this
-        # CPU, and a pair divides once (docs/fluid.md, Performance).
+        # 1/rho beside them, so a pair divides once (docs/fluid.md, Performance).
         gx = par[P_GX]
         gy = par[P_GY]
         gz = par[P_GZ]
@@ -471,12 +480,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
             for j in range(8):
                 soa[j, i] = S[i, j]
             soa[8, i] = 1.0 / S[i, 6]
-            fluid = kind[i] == FLUID
-            A[i, 0] = gx if fluid else 0.0
-            A[i, 1] = gy if fluid else 0.0
-            A[i, 2] = gz if fluid else 0.0
-            A[i, 3] = 0.0
-            A[i, 4] = 0.0
+            for j in range(5):
+                A[i, j] = 0.0
             if SPS:
                 for j in range(6):
                     gv[i, j] = 0.0
@@ -489,29 +494,41 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         nslab = slabs[1]
         if nslab <= 1:
             slab(0, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa)
-            return
-        nt = threads if PARALLEL else 1
-        runs = np.empty(nt + 1, np.int64)
-        for colour in range(2):
-            ncol = (nslab - colour + 1) // 2      # slabs colour, colour + 2, ...
-            total = 0.0
-            for k in range(ncol):
-                total += slab_work[2 * k + colour]
-            runs[0] = 0
-            acc = 0.0
-            t = 1
-            for k in range(ncol):
-                acc += slab_work[2 * k + colour]
-                while t < nt and acc >= total * t / nt:
-                    runs[t] = k + 1
+        else:
+            nt = threads if PARALLEL else 1
+            runs = np.empty(nt + 1, np.int64)
+            for colour in range(2):
+                ncol = (nslab - colour + 1) // 2      # slabs colour, colour + 2, ...
+                total = 0.0
+                for k in range(ncol):
+                    total += slab_work[2 * k + colour]
+                runs[0] = 0
+                acc = 0.0
+                t = 1
+                for k in range(ncol):
+                    acc += slab_work[2 * k + colour]
+                    while t < nt and acc >= total * t / nt:
+                        runs[t] = k + 1
+                        t += 1
+                while t <= nt:
+                    runs[t] = ncol
                     t += 1
-            while t <= nt:
-                runs[t] = ncol
-                t += 1
-            for t in nb.prange(nt):
-                for k in range(runs[t], runs[t + 1]):
-                    slab(2 * k + colour, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau,
-                         gv, soa)
+                for t in nb.prange(nt):
+                    for k in range(runs[t], runs[t + 1]):
+                        slab(2 * k + colour, S, kind, cstart, ng, lg, dmin, csize, par, slabs,
+                             A, tau, gv, soa)
+        # the factor m c_grad the pair terms left out (physics.py), and gravity
+        k_pair = par[P_MASS] * par[P_CGRAD]
+        for i in nb.prange(n):
+            for j in range(4):
+                A[i, j] *= k_pair
+            if kind[i] == FLUID:
+                A[i, 0] += gx
+                A[i, 1] += gy
+                A[i, 2] += gz
+            if SPS:
+                for j in range(6):
+                    gv[i, j] *= k_pair
 
     return interact
 
