@@ -67,14 +67,30 @@ def worker(spec: dict) -> dict:
         counts += s.n
         s.step(s.stable_dt())
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"particles": s.n, "rate": counts / wall, "rate_cpu": counts / cpu * numba.get_num_threads(),
+    return {**pair_loop_code(s), "particles": s.n, "rate": counts / wall, "rate_cpu": counts / cpu * numba.get_num_threads(),
             "wall_s": wall, "cpu_s": cpu, "compile_or_cache_s": s.compile_seconds,
             "bytes_per_particle": s.memory_bytes() / s.n, "sim_time": s.time,
             "threads": numba.get_num_threads()}
 
 
-def run(tree: Path, spec: dict, threads: int) -> dict:
+def pair_loop_code(s) -> dict:
+    """Floating-point arithmetic instructions in the compiled pair loop, packed (vector) and
+    scalar double: whether LLVM vectorised it."""
+    import re
+    fn = getattr(s.k.interact, "pair_loop", s.k.interact)   # the baseline has one kernel
+    try:
+        asm = "\n".join(fn.inspect_asm().values())
+    except Exception as e:                                  # noqa: BLE001 (a report, not a test)
+        return {"asm": f"not available: {e}"}
+    ops = r"(?:add|sub|mul|div|sqrt|fmadd\w*|fnmadd\w*|fmsub\w*|fnmsub\w*|max|min)"
+    return {"asm_packed_double": len(re.findall(r"\bv" + ops + r"pd\b", asm)),
+            "asm_scalar_double": len(re.findall(r"\bv" + ops + r"sd\b", asm))}
+
+
+def run(tree: Path, spec: dict, threads: int, cache_dir: str | None = None) -> dict:
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), PYTHONPATH=str(tree))
+    if cache_dir:
+        env["NUMBA_CACHE_DIR"] = cache_dir
     r = subprocess.run([sys.executable, __file__, "--worker", json.dumps(spec)], env=env,
                        capture_output=True, text=True, cwd=tree, timeout=3600)
     if r.returncode:
@@ -109,6 +125,15 @@ def main() -> int:
                        check=True, capture_output=True)
         try:
             trees = {"base": base, "head": ROOT, "head_verlet": ROOT}
+            # compile time from a cold cache (an empty NUMBA_CACHE_DIR), parallel build
+            cold = {}
+            for name in ("base", "head"):
+                for scene in a.scenes:
+                    with tempfile.TemporaryDirectory() as cache:
+                        res = run(trees[name], {"scene": scene}, max(a.threads), cache)
+                    cold[f"{scene}|{name}"] = res["compile_or_cache_s"]
+                    print(f"cold compile {scene} {name}: {res['compile_or_cache_s']:.1f} s",
+                          flush=True)
             for scene in a.scenes:
                 for th in a.threads:
                     for rnd in range(a.rounds):
@@ -127,7 +152,7 @@ def main() -> int:
     out = {"base": base_rev, "head": head_rev + ("+dirty" if dirty else ""),
            "date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(),
            "load_min_median_max": [min(loads), statistics.median(loads), max(loads)],
-           "rows": rows}
+           "cold_compile_s": cold, "rows": rows}
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "sph_ab.json").write_text(json.dumps(out, indent=1) + "\n")
     (RESULTS / "sph_ab.md").write_text(report(out))
@@ -154,6 +179,16 @@ def report(out: dict) -> str:
                      f"{statistics.median(r['rate'] for r in runs):.3g} | "
                      f"{statistics.median(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f}) | "
                      f"{runs[0]['bytes_per_particle']:.0f} |")
+    lines += ["", "Compile time from a cold cache (parallel build; scene set-up excluded):", ""]
+    lines += [f"- {k.replace('|', ', ')}: {v:.1f} s" for k, v in out.get("cold_compile_s", {}).items()]
+    lines += ["", "The compiled pair loop's double-precision arithmetic instructions (packed "
+              "= vectorised):", ""]
+    for key, runs in out["rows"].items():
+        if key.endswith("|2|base") or key.endswith("|2|head"):
+            r = runs[0]
+            lines.append(f"- {key.replace('|', ', ')}: "
+                         + (f"{r['asm_packed_double']} packed, {r['asm_scalar_double']} scalar"
+                            if "asm_packed_double" in r else r.get("asm", "not recorded")))
     return "\n".join(lines) + "\n"
 
 

@@ -530,6 +530,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 for j in range(6):
                     gv[i, j] *= k_pair
 
+    interact.pair_loop = slab   # for the benchmark's look at the compiled code
     return interact
 
 
