@@ -315,14 +315,30 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                             xi = xa + sxa[r] if PX else xa
                             yi = ya + sya[r] if PY else ya
                             zi = za + sza[r] if PZ else za
-                            for b in range(b0, b1):
-                                kb = kind[b]
+                            # views of the range: the inner loop's index runs from 0, so no
+                            # access needs the negative-index fix-up
+                            xb = X[b0:b1]
+                            yb = Y[b0:b1]
+                            zb = Z[b0:b1]
+                            vxb = VX[b0:b1]
+                            vyb = VY[b0:b1]
+                            vzb = VZ[b0:b1]
+                            rhobs = RHO[b0:b1]
+                            pbs = PR[b0:b1]
+                            irhobs = IRHO[b0:b1]
+                            kb_ = kind[b0:b1]
+                            Ab = A[b0:b1]
+                            if SPS:
+                                taub = tau[b0:b1]
+                                gvb = gv[b0:b1]
+                            for k in range(b1 - b0):
+                                kb = kb_[k]
                                 fluid_b = kb == FLUID
                                 if not (fluid_a or fluid_b):
                                     continue   # walls and bodies do not interact
-                                ddx = xi - X[b]
-                                ddy = yi - Y[b]
-                                ddz = zi - Z[b]
+                                ddx = xi - xb[k]
+                                ddy = yi - yb[k]
+                                ddz = zi - zb[k]
                                 r2 = ddx * ddx + ddy * ddy + ddz * ddz
                                 if r2 >= four_h2:
                                     continue
@@ -333,12 +349,12 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 gry = t3 * ddy
                                 grz = t3 * ddz
                                 rdotgw = t3 * r2
-                                dvx = vxa - VX[b]
-                                dvy = vya - VY[b]
-                                dvz = vza - VZ[b]
-                                rhob = RHO[b]
-                                pb = PR[b]
-                                inv_rhob = IRHO[b]
+                                dvx = vxa - vxb[k]
+                                dvy = vya - vyb[k]
+                                dvz = vza - vzb[k]
+                                rhob = rhobs[k]
+                                pb = pbs[k]
+                                inv_rhob = irhobs[k]
                                 # 1/(r^2+eta^2) and 1/(rho_a+rho_b) from one division
                                 r2e = r2 + eta2
                                 rho_sum = rhoa + rhob
@@ -385,12 +401,12 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                     fz += lvz
                                 if SPS:
                                     if both:   # sub-particle stress and velocity gradient
-                                        sxx = t0 + tau[b, 0]
-                                        syy = t1 + tau[b, 1]
-                                        szz = t2 + tau[b, 2]
-                                        sxy = t3_ + tau[b, 3]
-                                        sxz = t4 + tau[b, 4]
-                                        syz = t5 + tau[b, 5]
+                                        sxx = t0 + taub[k, 0]
+                                        syy = t1 + taub[k, 1]
+                                        szz = t2 + taub[k, 2]
+                                        sxy = t3_ + taub[k, 3]
+                                        sxz = t4 + taub[k, 4]
+                                        syz = t5 + taub[k, 5]
                                         fx += sxx * grx + sxy * gry + sxz * grz
                                         fy += sxy * grx + syy * gry + syz * grz
                                         fz += sxz * grx + syz * gry + szz * grz
@@ -408,12 +424,12 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                         gxy += qxy * inv_rhob
                                         gxz += qxz * inv_rhob
                                         gyz += qyz * inv_rhob
-                                        gv[b, 0] += qxx * inv_rhoa
-                                        gv[b, 1] += qyy * inv_rhoa
-                                        gv[b, 2] += qzz * inv_rhoa
-                                        gv[b, 3] += qxy * inv_rhoa
-                                        gv[b, 4] += qxz * inv_rhoa
-                                        gv[b, 5] += qyz * inv_rhoa
+                                        gvb[k, 0] += qxx * inv_rhoa
+                                        gvb[k, 1] += qyy * inv_rhoa
+                                        gvb[k, 2] += qzz * inv_rhoa
+                                        gvb[k, 3] += qxy * inv_rhoa
+                                        gvb[k, 4] += qxz * inv_rhoa
+                                        gvb[k, 5] += qyz * inv_rhoa
                                 w = abs(vdotr) * inv_r2e
                                 body_b = BODIES and kb == BODY
                                 bx = fx
@@ -422,7 +438,8 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                 if BODY_DYNAMIC:
                                     if body_a or body_b:
                                         # the body's side: the pressures less the still water's
-                                        ph = rho0 * (gx * X[b] + gy * Y[b] + gz * Z[b]) - hconst
+                                        ph = rho0 * (gx * xb[k] + gy * yb[k] + gz * zb[k]) \
+                                            - hconst
                                         pb_dyn = pb - (ph if ph > 0.0 else 0.0)
                                         pfd = pressure_gradient(pa_dyn, pb_dyn, inv_rhoa,
                                                                 inv_rhob) + pv
@@ -440,17 +457,17 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                                     axa += bx
                                     aya += by
                                     aza += bz
-                                A[b, 3] += drho_b
-                                if w > A[b, 4]:
-                                    A[b, 4] = w
+                                Ab[k, 3] += drho_b
+                                if w > Ab[k, 4]:
+                                    Ab[k, 4] = w
                                 if fluid_b:
-                                    A[b, 0] -= fx
-                                    A[b, 1] -= fy
-                                    A[b, 2] -= fz
+                                    Ab[k, 0] -= fx
+                                    Ab[k, 1] -= fy
+                                    Ab[k, 2] -= fz
                                 elif body_b:
-                                    A[b, 0] -= bx
-                                    A[b, 1] -= by
-                                    A[b, 2] -= bz
+                                    Ab[k, 0] -= bx
+                                    Ab[k, 1] -= by
+                                    Ab[k, 2] -= bz
                         A[a, 0] += axa
                         A[a, 1] += aya
                         A[a, 2] += aza
