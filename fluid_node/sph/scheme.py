@@ -519,14 +519,19 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 total = 0.0
                 for k in range(ncol):
                     total += slab_work[2 * k + colour]
+                # each run ends at the slab boundary nearest its share of the work
                 runs[0] = 0
                 acc = 0.0
                 t = 1
                 for k in range(ncol):
-                    acc += slab_work[2 * k + colour]
-                    while t < nt and acc >= total * t / nt:
-                        runs[t] = k + 1
+                    w = slab_work[2 * k + colour]
+                    while t < nt and acc + w >= total * t / nt:
+                        target = total * t / nt
+                        runs[t] = k + 1 if acc + w - target < target - acc else k
+                        if runs[t] < runs[t - 1]:
+                            runs[t] = runs[t - 1]
                         t += 1
+                    acc += w
                 while t <= nt:
                     runs[t] = ncol
                     t += 1
@@ -667,7 +672,8 @@ def _make_bin_sort(px, py, pz):
             cellid[k] = cell[perm[k]]
         # the slabs of the pair loop's colouring (see interact): cells cut along the axis on
         # which the fluid spans the most slabs, at least SLAB_MIN[axis] cells wide, where the
-        # estimated work reaches an equal share. They depend on the particles alone, not on
+        # estimated work reaches an equal share; an even number, a multiple of 4 where there
+        # are 4 or more. They depend on the particles alone, not on
         # the thread count. slabs = [axis, count, cut_0 = 0, ..., cut_count = n_axis].
         colw = np.zeros(nx + ny + nz)          # work per x column, y column, z layer
         colf = np.zeros(nx + ny + nz, np.int64)     # fluid particles in each
@@ -692,10 +698,12 @@ def _make_bin_sort(px, py, pz):
                 if colf[off + i] > 0:
                     spanned += 1
             count = min(spanned // SLAB_MIN[ax], slab_work.shape[0], na // SLAB_MIN[ax])
+            # a multiple of 4, so that two threads get an even share of either colour
+            count -= count % 4 if count >= 4 else count % 2
             if count > best:
                 best, axis = count, ax
             off += na
-        nslab = best - best % 2
+        nslab = best
         na = ng[axis]
         off = 0 if axis == 0 else (nx if axis == 1 else nx + ny)
         wmin = SLAB_MIN[axis]
