@@ -13,9 +13,12 @@ Layout (one row per particle, always three coordinates; 2-D runs in the x-z plan
   A  [n, 5]  ax ay az drho/dt viscdt
   soa [9, n] the pair loop's copy of S by field, and 1/rho (in the binning's scratch buffer)
 Particles are re-sorted by cell before every interaction, so a cell's particles are
-contiguous and a row of three cells along x is one contiguous range (25 ranges per particle
-in 3-D, 5 in 2-D, see REACH). The pair loop is a gather: each particle sums its own neighbours, so the
-parallel loop writes only its own rows (no races, no atomics).
+contiguous and a row of cells along x is one contiguous range. The pair loop evaluates each
+pair once: a particle takes the forward half of its neighbour cells (13 row ranges in 3-D,
+3 in 2-D, see forward_ranges, trimmed to the cells within 2h) and adds the pair's terms to
+both particles. Several threads run it race-free by colouring: slabs of cells (bin_sort cuts
+them) of two colours, each colour's slabs far enough apart that no two write to one
+particle, run one colour after the other (see interact).
 """
 from __future__ import annotations
 
@@ -234,9 +237,6 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         nx = ng[0]
         ny = ng[1]
         nz = ng[2]
-        lx = lg[0]
-        ly = lg[1]
-        lz = lg[2]
         inv_h = par[P_INV_H]
         four_h2 = par[P_FOUR_H2]
         eta2 = par[P_ETA2]

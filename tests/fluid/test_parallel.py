@@ -1,6 +1,7 @@
-"""The parallel (prange) kernels give bit-identical results to the serial ones: the gather
-formulation has no races and each particle sums its neighbours in the same order whatever
-thread runs it."""
+"""The parallel (prange) kernels give bit-identical results to the serial ones: the pair
+loop's colouring has no races (no two slabs of one colour write to one particle), and its
+slabs depend on the particles, not on the thread count, so each particle adds its terms in
+the same order whatever thread runs it."""
 import json
 import os
 import subprocess
@@ -36,7 +37,7 @@ try:
 except ValueError:
     layer = None
 print(json.dumps({{"x": s.fluid_positions().tolist(), "rho": s.fluid_density().tolist(),
-                  "t": s.time, "layer": layer}}))
+                  "t": s.time, "layer": layer, "slabs": int(s._slabs[1])}}))
 """
 
 
@@ -53,6 +54,9 @@ def test_two_threads_bit_identical_to_serial(case):
     serial, parallel = run(1, case), run(2, case)
     # the 2-thread run really ran parallel regions (a cached serial build would not)
     assert serial["layer"] is None and parallel["layer"] is not None
+    # and the pair loop was coloured (two slabs or more; in the periodic box the last slab
+    # writes across the wrap into the first)
+    assert serial["slabs"] == parallel["slabs"] >= 2
     # exact equality, not a tolerance: any race or order dependence would show here
     assert serial["t"] == parallel["t"]
     assert np.array_equal(serial["x"], parallel["x"])
