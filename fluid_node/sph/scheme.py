@@ -51,6 +51,11 @@ REACH = 2
 # particle on, REACH rows beside it, REACH layers of (2 REACH + 1) rows above; on a periodic x
 # axis each cell of a row is its own range
 NHALF = (2 * REACH + 1) * (REACH + (2 * REACH + 1) * REACH + 1)
+# Below this estimated work (fluid particles + 0.35 wall particles) the pair loop runs on one
+# thread: two parallel regions per force evaluation cost more than they save. A 533-particle
+# 2-D dam break stepped at 1.37 ms on two threads against 0.75 ms for the gather loop's two
+# regions; the regions' start-up is some 0.1 ms each here, a 2-D particle's pairs 0.2 us.
+PARALLEL_MIN_WORK = 4000.0
 # the pair loop's colouring (see interact): at most N_SLABS slabs, each at least SLAB_MIN
 # cells wide along its axis. A slab's pairs write REACH cells either side of it along x and
 # y (the forward half of the neighbour rows spans the whole row), but only forward along z.
@@ -132,7 +137,9 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         shift of each): rows above (dz > 0), rows beside in the same layer (dy > 0) and, in
         a's own row, the particles after a (cells are sorted along x, so a row is one range).
         Rows wholly beyond 2h of a are left out, and each row is cut to the cells within 2h
-        along x, so fewer far candidates are tested. Returns the number of ranges."""
+        along x, so fewer far candidates are tested. The cut relies on a lying in the cell
+        it was binned into (cx, cy, cz): nothing may move particles between bin_sort and the
+        pair loop. Returns the number of ranges."""
         nx = ng[0]
         ny = ng[1]
         nz = ng[2]
@@ -183,7 +190,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 rem = four_h2 - ey * ey - ez * ez
                 if rem <= 0.0:
                     continue        # the whole row lies beyond 2h
-                rx = math.sqrt(rem)
+                rx = math.sqrt(rem) + hair
                 lo = int(math.floor((lxa - rx) / csx))
                 hi = int(math.floor((lxa + rx) / csx))
                 lo = max(lo, -REACH)
@@ -493,7 +500,9 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         gx = par[P_GX]
         gy = par[P_GY]
         gz = par[P_GZ]
-        for i in nb.prange(n):
+        # The copy and the final scaling are serial loops: each costs under 1 % of the pair
+        # loop, and a parallel region costs a small scene more than that (see below)
+        for i in range(n):
             for j in range(8):
                 soa[j, i] = S[i, j]
             soa[8, i] = 1.0 / S[i, 6]
@@ -509,10 +518,16 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         # estimated work. Within a colour no two slabs write to one particle, so the order
         # of a particle's terms, and the result, do not depend on the thread count.
         nslab = slabs[1]
-        if nslab <= 1:
-            slab(0, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa)
+        work = 0.0
+        for k in range(nslab):
+            work += slab_work[k]
+        if nslab <= 1 or not PARALLEL or work < PARALLEL_MIN_WORK:
+            # one thread, the slabs in colour order (the same order of terms as below)
+            for colour in range(2 if nslab > 1 else 1):
+                for k in range(colour, nslab, 2):
+                    slab(k, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa)
         else:
-            nt = threads if PARALLEL else 1
+            nt = threads
             runs = np.empty(nt + 1, np.int64)
             for colour in range(2):
                 ncol = (nslab - colour + 1) // 2      # slabs colour, colour + 2, ...
@@ -541,7 +556,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                              A, tau, gv, soa)
         # the factor m c_grad the pair terms left out (physics.py), and gravity
         k_pair = par[P_MASS] * par[P_CGRAD]
-        for i in nb.prange(n):
+        for i in range(n):
             for j in range(4):
                 A[i, j] *= k_pair
             if kind[i] == FLUID:
@@ -580,7 +595,7 @@ def _make_bin_sort(px, py, pz):
                  cellid, scratch, iscratch, dmin, dmax, icell, ng, lg, par, slabs, slab_work):
         """Wrap periodic axes, bin by cell, drop particles outside the domain (sorted to the
         end, counted), reorder every per-particle array by cell, refresh pressure (EOS),
-        and cut the cell columns into len(slabs)-1 slabs of equal estimated work.
+        and cut the cells into the pair loop's colouring slabs (slabs, slab_work).
         Returns (n_kept, fluid_removed, boundary_removed, non_finite)."""
         nx = ng[0]
         ny = ng[1]

@@ -21,9 +21,9 @@ from fluid_node.sph import FluidSolver
 from tests.fluid.cases import dam_break_2d
 from tests.fluid.test_periodic import box
 if {case!r} == "dam_break_2d":
-    s = FluidSolver(dam_break_2d(res=10, threads={threads}))
+    s = FluidSolver(dam_break_2d(res=48, threads={threads}))
 else:  # 3-D, all axes periodic, laminar + SPS, Molteni diffusion, random motion
-    sec = box(3, "laminar_sps", "molteni", n=12)
+    sec = box(3, "laminar_sps", "molteni", n=16)
     sec["threads"] = {threads}
     s = FluidSolver(sec)
     rng = np.random.default_rng(1)
@@ -52,7 +52,8 @@ def run(threads, case):
 @pytest.mark.parametrize("case", ["dam_break_2d", "periodic_sps_3d"])
 def test_two_threads_bit_identical_to_serial(case):
     serial, parallel = run(1, case), run(2, case)
-    # the 2-thread run really ran parallel regions (a cached serial build would not)
+    # the 2-thread run really ran parallel regions (a cached serial build would not; the
+    # scenes are above scheme.PARALLEL_MIN_WORK, below which the pair loop runs serially)
     assert serial["layer"] is None and parallel["layer"] is not None
     # and the pair loop was coloured (two slabs or more; in the periodic box the last slab
     # writes across the wrap into the first)
