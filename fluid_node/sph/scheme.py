@@ -51,11 +51,6 @@ REACH = 2
 # particle on, REACH rows beside it, REACH layers of (2 REACH + 1) rows above; on a periodic x
 # axis each cell of a row is its own range
 NHALF = (2 * REACH + 1) * (REACH + (2 * REACH + 1) * REACH + 1)
-# Below this estimated work (fluid particles + 0.35 wall particles) the pair loop runs on one
-# thread: two parallel regions per force evaluation cost more than they save. A 533-particle
-# 2-D dam break stepped at 1.37 ms on two threads against 0.75 ms for the gather loop's two
-# regions; the regions' start-up is some 0.1 ms each here, a 2-D particle's pairs 0.2 us.
-PARALLEL_MIN_WORK = 4000.0
 # the pair loop's colouring (see interact): at most N_SLABS slabs, each at least SLAB_MIN
 # cells wide along its axis. A slab's pairs write REACH cells either side of it along x and
 # y (the forward half of the neighbour rows spans the whole row), but only forward along z.
@@ -109,6 +104,104 @@ def kernels_for(f: Features) -> Kernels:
                    _make_bin_sort(*f.periodic), predictor, corrector, sps_update)
 
 
+# ---------------------------------------------------------------- neighbour ranges
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def forward_ranges(a, cx, cy, cz, xa, ya, za, cstart, ng, lg, dmin, csize, four_h2, rs, re, sxa,
+                   sya, sza, px, py, pz, two_d):
+    """The forward half of a's neighbour cells as index ranges (with the periodic image
+    shift of each): rows above (dz > 0), rows beside in the same layer (dy > 0) and, in
+    a's own row, the particles after a (cells are sorted along x, so a row is one range).
+    Rows wholly beyond 2h of a are left out, and each row is cut to the cells within 2h
+    along x, so fewer far candidates are tested (px, py, pz: periodic axes; two_d: no y). The cut relies on a lying in the cell
+    it was binned into (cx, cy, cz): nothing may move particles between bin_sort and the
+    pair loop. Returns the number of ranges."""
+    nx = ng[0]
+    ny = ng[1]
+    nz = ng[2]
+    csx = csize[0]
+    csy = csize[1]
+    csz = csize[2]
+    # a's place in its cell (clamped: a particle on the domain's far face may sit just
+    # past its cell, and a gap must never be over-estimated)
+    lxa = min(max(xa - dmin[0] - cx * csx, 0.0), csx)
+    lya = min(max(ya - dmin[1] - cy * csy, 0.0), csy)
+    lza = min(max(za - dmin[2] - cz * csz, 0.0), csz)
+    # gaps are shortened by a hair so that rounding never drops a neighbour
+    hair = 1e-9 * csx
+    nr = 0
+    for dz in range(0, REACH + 1):
+        iz = cz + dz
+        shz = 0.0
+        if pz:
+            if iz >= nz:
+                iz -= nz
+                shz = -lg[2]
+        elif iz >= nz:
+            continue
+        ez = max(dz * csz - lza - hair, 0.0) if dz > 0 else 0.0
+        for dy in range(-REACH, REACH + 1):
+            if two_d and dy != 0:
+                continue
+            if dz == 0 and dy < 0:
+                continue
+            own = dz == 0 and dy == 0
+            iy = cy + dy
+            shy = 0.0
+            if py:
+                if iy < 0:
+                    iy += ny
+                    shy = lg[1]
+                elif iy >= ny:
+                    iy -= ny
+                    shy = -lg[1]
+            elif iy < 0 or iy >= ny:
+                continue
+            if dy > 0:
+                ey = max(dy * csy - lya - hair, 0.0)
+            elif dy < 0:
+                ey = max(lya + (-dy - 1) * csy - hair, 0.0)
+            else:
+                ey = 0.0
+            rem = four_h2 - ey * ey - ez * ez
+            if rem <= 0.0:
+                continue        # the whole row lies beyond 2h
+            rx = math.sqrt(rem) + hair
+            lo = int(math.floor((lxa - rx) / csx))
+            hi = int(math.floor((lxa + rx) / csx))
+            lo = max(lo, -REACH)
+            hi = min(hi, REACH)
+            if own:
+                lo = 0
+            row = (iz * ny + iy) * nx
+            if px:
+                for dx in range(lo, hi + 1):
+                    ix = cx + dx
+                    shx = 0.0
+                    if ix < 0:
+                        ix += nx
+                        shx = lg[0]
+                    elif ix >= nx:
+                        ix -= nx
+                        shx = -lg[0]
+                    rs[nr] = a + 1 if own and dx == 0 else cstart[row + ix]
+                    re[nr] = cstart[row + ix + 1]
+                    sxa[nr] = shx
+                    sya[nr] = shy
+                    sza[nr] = shz
+                    nr += 1
+            else:
+                xs = max(cx + lo, 0)
+                xe = min(cx + hi, nx - 1)
+                if xe < xs:
+                    continue
+                rs[nr] = a + 1 if own else cstart[row + xs]
+                re[nr] = cstart[row + xe + 1]
+                sya[nr] = shy
+                sza[nr] = shz
+                nr += 1
+    return nr
+
+
 # ---------------------------------------------------------------- pair interaction
 def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_dynamic=False):
     TWO_D = dim == 2
@@ -130,108 +223,39 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
     # the body must capture PARALLEL, or the serial and parallel builds share one cache entry
     PARALLEL = bool(parallel)
 
-    @nb.njit(cache=True, inline="always", error_model="numpy")
-    def forward_ranges(a, cx, cy, cz, xa, ya, za, cstart, ng, lg, dmin, csize, four_h2, rs, re,
-                       sxa, sya, sza):
-        """The forward half of a's neighbour cells as index ranges (with the periodic image
-        shift of each): rows above (dz > 0), rows beside in the same layer (dy > 0) and, in
-        a's own row, the particles after a (cells are sorted along x, so a row is one range).
-        Rows wholly beyond 2h of a are left out, and each row is cut to the cells within 2h
-        along x, so fewer far candidates are tested. The cut relies on a lying in the cell
-        it was binned into (cx, cy, cz): nothing may move particles between bin_sort and the
-        pair loop. Returns the number of ranges."""
-        nx = ng[0]
-        ny = ng[1]
-        nz = ng[2]
-        csx = csize[0]
-        csy = csize[1]
-        csz = csize[2]
-        # a's place in its cell (clamped: a particle on the domain's far face may sit just
-        # past its cell, and a gap must never be over-estimated)
-        lxa = min(max(xa - dmin[0] - cx * csx, 0.0), csx)
-        lya = min(max(ya - dmin[1] - cy * csy, 0.0), csy)
-        lza = min(max(za - dmin[2] - cz * csz, 0.0), csz)
-        # gaps are shortened by a hair so that rounding never drops a neighbour
-        hair = 1e-9 * csx
-        nr = 0
-        for dz in range(0, REACH + 1):
-            iz = cz + dz
-            shz = 0.0
-            if PZ:
-                if iz >= nz:
-                    iz -= nz
-                    shz = -lg[2]
-            elif iz >= nz:
-                continue
-            ez = max(dz * csz - lza - hair, 0.0) if dz > 0 else 0.0
-            for dy in range(-REACH, REACH + 1):
-                if TWO_D and dy != 0:
-                    continue
-                if dz == 0 and dy < 0:
-                    continue
-                own = dz == 0 and dy == 0
-                iy = cy + dy
-                shy = 0.0
-                if PY:
-                    if iy < 0:
-                        iy += ny
-                        shy = lg[1]
-                    elif iy >= ny:
-                        iy -= ny
-                        shy = -lg[1]
-                elif iy < 0 or iy >= ny:
-                    continue
-                if dy > 0:
-                    ey = max(dy * csy - lya - hair, 0.0)
-                elif dy < 0:
-                    ey = max(lya + (-dy - 1) * csy - hair, 0.0)
-                else:
-                    ey = 0.0
-                rem = four_h2 - ey * ey - ez * ez
-                if rem <= 0.0:
-                    continue        # the whole row lies beyond 2h
-                rx = math.sqrt(rem) + hair
-                lo = int(math.floor((lxa - rx) / csx))
-                hi = int(math.floor((lxa + rx) / csx))
-                lo = max(lo, -REACH)
-                hi = min(hi, REACH)
-                if own:
-                    lo = 0
-                row = (iz * ny + iy) * nx
-                if PX:
-                    for dx in range(lo, hi + 1):
-                        ix = cx + dx
-                        shx = 0.0
-                        if ix < 0:
-                            ix += nx
-                            shx = lg[0]
-                        elif ix >= nx:
-                            ix -= nx
-                            shx = -lg[0]
-                        rs[nr] = a + 1 if own and dx == 0 else cstart[row + ix]
-                        re[nr] = cstart[row + ix + 1]
-                        sxa[nr] = shx
-                        sya[nr] = shy
-                        sza[nr] = shz
-                        nr += 1
-                else:
-                    xs = max(cx + lo, 0)
-                    xe = min(cx + hi, nx - 1)
-                    if xe < xs:
-                        continue
-                    rs[nr] = a + 1 if own else cstart[row + xs]
-                    re[nr] = cstart[row + xe + 1]
-                    sya[nr] = shy
-                    sza[nr] = shz
-                    nr += 1
-        return nr
 
     # error_model="numpy": a division is not checked for zero (there is none to raise: every
     # divisor is a density or a sum of squares plus eta^2), so the pair loop has no exit path.
-    @nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
-    def slab(s, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa):
-        """Every pair with a particle in slab s (cells slabs[2 + s] to slabs[3 + s] along axis
-        slabs[0]) and the other in a forward cell, evaluated once: the terms go to both."""
+    # One kernel holds the whole pair loop: a jitted closure that called another would not
+    # load from Numba's cache (a dispatcher in a closure's cells pickles differently in
+    # every process), and every process would compile it again.
+    @nb.njit(cache=True, parallel=parallel, nogil=True, fastmath=FASTMATH, error_model="numpy")
+    def interact(n, threads, S, kind, cstart, ng, lg, dmin, csize, par, slabs, slab_work, A, tau,
+                 gv, soa):
+        _parallel_build = PARALLEL  # noqa: F841 (see above)
+        # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
+        # array per field, in soa, the binning's scratch buffer, so no memory is added) with
+        # 1/rho beside them, so a pair divides once (docs/fluid.md, Performance).
+        gx = par[P_GX]
+        gy = par[P_GY]
+        gz = par[P_GZ]
+        # The copy and the final scaling are serial loops: each costs under 1 % of the pair
+        # loop, and a parallel region costs a small scene more than that (see below)
+        for i in range(n):
+            for j in range(8):
+                soa[j, i] = S[i, j]
+            soa[8, i] = 1.0 / S[i, 6]
+            for j in range(5):
+                A[i, j] = 0.0
+            if SPS:
+                for j in range(6):
+                    gv[i, j] = 0.0
+        # Each pair once, its terms added to both particles. Race-free on several threads by
+        # colouring: slabs of cells (see bin_sort) wide enough that a slab's pairs, which
+        # reach REACH cells beyond it, never touch the next slab but one; the even slabs run
+        # first, then the odd ones, each colour split among the threads in runs of equal
+        # estimated work. Within a colour no two slabs write to one particle, so the order
+        # of a particle's terms, and the result, do not depend on the thread count.
         X = soa[0]
         Y = soa[1]
         Z = soa[2]
@@ -261,256 +285,6 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         ghyd_z = -hyd * gz
         rho0 = par[P_RHO0]
         hconst = par[P_HCONST]
-        axis = slabs[0]
-        x0, x1, y0, y1, z0, z1 = 0, nx, 0, ny, 0, nz
-        if axis == 0:
-            x0, x1 = slabs[2 + s], slabs[3 + s]
-        elif axis == 1:
-            y0, y1 = slabs[2 + s], slabs[3 + s]
-        else:
-            z0, z1 = slabs[2 + s], slabs[3 + s]
-        rs = np.empty(NHALF, np.int64)
-        re = np.empty(NHALF, np.int64)
-        sxa = np.zeros(NHALF)
-        sya = np.zeros(NHALF)
-        sza = np.zeros(NHALF)
-        for cz in range(z0, z1):
-            for cy in range(y0, y1):
-                crow = (cz * ny + cy) * nx
-                for cx in range(x0, x1):
-                    for a in range(cstart[crow + cx], cstart[crow + cx + 1]):
-                        ka = kind[a]
-                        fluid_a = ka == FLUID
-                        nr = forward_ranges(a, cx, cy, cz, X[a], Y[a], Z[a], cstart, ng, lg,
-                                            dmin, csize, four_h2, rs, re, sxa, sya, sza)
-                        xa = X[a]
-                        ya = Y[a]
-                        za = Z[a]
-                        vxa = VX[a]
-                        vya = VY[a]
-                        vza = VZ[a]
-                        rhoa = RHO[a]
-                        inv_rhoa = IRHO[a]
-                        pa = PR[a]
-                        body_a = BODIES and ka == BODY
-                        pa_dyn = pa
-                        if BODY_DYNAMIC:
-                            ph = rho0 * (gx * xa + gy * ya + gz * za) - hconst
-                            pa_dyn = pa - (ph if ph > 0.0 else 0.0)
-                        dra = 0.0
-                        vdta = 0.0
-                        axa = 0.0
-                        aya = 0.0
-                        aza = 0.0
-                        if SPS:
-                            t0 = tau[a, 0]
-                            t1 = tau[a, 1]
-                            t2 = tau[a, 2]
-                            t3_ = tau[a, 3]
-                            t4 = tau[a, 4]
-                            t5 = tau[a, 5]
-                            gxx = 0.0
-                            gyy = 0.0
-                            gzz = 0.0
-                            gxy = 0.0
-                            gxz = 0.0
-                            gyz = 0.0
-                        for r in range(nr):
-                            b0 = rs[r]
-                            b1 = re[r]
-                            # the image of a that the range's particles see
-                            xi = xa + sxa[r] if PX else xa
-                            yi = ya + sya[r] if PY else ya
-                            zi = za + sza[r] if PZ else za
-                            # views of the range: the inner loop's index runs from 0, so no
-                            # access needs the negative-index fix-up
-                            xb = X[b0:b1]
-                            yb = Y[b0:b1]
-                            zb = Z[b0:b1]
-                            vxb = VX[b0:b1]
-                            vyb = VY[b0:b1]
-                            vzb = VZ[b0:b1]
-                            rhobs = RHO[b0:b1]
-                            pbs = PR[b0:b1]
-                            irhobs = IRHO[b0:b1]
-                            kb_ = kind[b0:b1]
-                            Ab = A[b0:b1]
-                            if SPS:
-                                taub = tau[b0:b1]
-                                gvb = gv[b0:b1]
-                            for k in range(b1 - b0):
-                                kb = kb_[k]
-                                fluid_b = kb == FLUID
-                                if not (fluid_a or fluid_b):
-                                    continue   # walls and bodies do not interact
-                                ddx = xi - xb[k]
-                                ddy = yi - yb[k]
-                                ddz = zi - zb[k]
-                                r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                                if r2 >= four_h2:
-                                    continue
-                                # gradW = grad_a W_ab / c_grad; every term below leaves out
-                                # the factor m c_grad, applied per particle after the loop
-                                t3 = wendland_t3(math.sqrt(r2) * inv_h)
-                                grx = t3 * ddx
-                                gry = t3 * ddy
-                                grz = t3 * ddz
-                                rdotgw = t3 * r2
-                                dvx = vxa - vxb[k]
-                                dvy = vya - vyb[k]
-                                dvz = vza - vzb[k]
-                                rhob = rhobs[k]
-                                pb = pbs[k]
-                                inv_rhob = irhobs[k]
-                                # 1/(r^2+eta^2) and 1/(rho_a+rho_b) from one division
-                                r2e = r2 + eta2
-                                rho_sum = rhoa + rhob
-                                d_inv = 1.0 / (r2e * rho_sum)
-                                inv_r2e = d_inv * rho_sum
-                                inv_rho_sum = d_inv * r2e
-                                vdotr = dvx * ddx + dvy * ddy + dvz * ddz
-                                vdotgw = dvx * grx + dvy * gry + dvz * grz
-                                both = fluid_a and fluid_b
-                                # continuity and diffusion, each side with its own densities
-                                # (the diffusion is antisymmetric and between fluid only)
-                                dd = 0.0
-                                if DDT == DDT_MOLTENI:
-                                    if both:
-                                        dd = diffusion_molteni(khcs, rhoa, rhob, rdotgw, inv_r2e)
-                                elif DDT == DDT_FOURTAKAS:
-                                    if both:
-                                        dd = diffusion_fourtakas(khcs, rhoa, rhob, rdotgw, inv_r2e,
-                                                                 ghyd_x * ddx + ghyd_y * ddy
-                                                                 + ghyd_z * ddz)
-                                drho_a = density_rate(rhoa, vdotgw, dd, inv_rhob)
-                                drho_b = density_rate(rhob, vdotgw, -dd, inv_rhoa)
-                                # momentum: the pair force on a; b gets its opposite
-                                vf = 1.0 if both else bfac
-                                pv = 0.0
-                                if VISC == VISC_ARTIFICIAL:
-                                    pv = vf * artificial_viscosity(ah2, vdotr, inv_r2e,
-                                                                   inv_rho_sum)
-                                pf = pressure_gradient(pa, pb, inv_rhoa, inv_rhob) + pv
-                                fx = pf * grx
-                                fy = pf * gry
-                                fz = pf * grz
-                                lvx = 0.0
-                                lvy = 0.0
-                                lvz = 0.0
-                                if VISC != VISC_ARTIFICIAL:
-                                    lv = vf * laminar_viscosity(four_nu, rdotgw, inv_r2e,
-                                                                inv_rho_sum)
-                                    lvx = lv * dvx
-                                    lvy = lv * dvy
-                                    lvz = lv * dvz
-                                    fx += lvx
-                                    fy += lvy
-                                    fz += lvz
-                                if SPS:
-                                    if both:   # sub-particle stress and velocity gradient
-                                        sxx = t0 + taub[k, 0]
-                                        syy = t1 + taub[k, 1]
-                                        szz = t2 + taub[k, 2]
-                                        sxy = t3_ + taub[k, 3]
-                                        sxz = t4 + taub[k, 4]
-                                        syz = t5 + taub[k, 5]
-                                        fx += sxx * grx + sxy * gry + sxz * grz
-                                        fy += sxy * grx + syy * gry + syz * grz
-                                        fz += sxz * grx + syz * gry + szz * grz
-                                        # -(v_ab (x) gradW), symmetrised; each side times the
-                                        # other's 1/rho
-                                        qxx = -dvx * grx
-                                        qyy = -dvy * gry
-                                        qzz = -dvz * grz
-                                        qxy = -(dvx * gry + dvy * grx)
-                                        qxz = -(dvx * grz + dvz * grx)
-                                        qyz = -(dvy * grz + dvz * gry)
-                                        gxx += qxx * inv_rhob
-                                        gyy += qyy * inv_rhob
-                                        gzz += qzz * inv_rhob
-                                        gxy += qxy * inv_rhob
-                                        gxz += qxz * inv_rhob
-                                        gyz += qyz * inv_rhob
-                                        gvb[k, 0] += qxx * inv_rhoa
-                                        gvb[k, 1] += qyy * inv_rhoa
-                                        gvb[k, 2] += qzz * inv_rhoa
-                                        gvb[k, 3] += qxy * inv_rhoa
-                                        gvb[k, 4] += qxz * inv_rhoa
-                                        gvb[k, 5] += qyz * inv_rhoa
-                                w = abs(vdotr) * inv_r2e
-                                body_b = BODIES and kb == BODY
-                                bx = fx
-                                by = fy
-                                bz = fz
-                                if BODY_DYNAMIC:
-                                    if body_a or body_b:
-                                        # the body's side: the pressures less the still water's
-                                        ph = rho0 * (gx * xb[k] + gy * yb[k] + gz * zb[k]) \
-                                            - hconst
-                                        pb_dyn = pb - (ph if ph > 0.0 else 0.0)
-                                        pfd = pressure_gradient(pa_dyn, pb_dyn, inv_rhoa,
-                                                                inv_rhob) + pv
-                                        bx = pfd * grx + lvx
-                                        by = pfd * gry + lvy
-                                        bz = pfd * grz + lvz
-                                dra += drho_a
-                                if w > vdta:
-                                    vdta = w
-                                if fluid_a:
-                                    axa += fx
-                                    aya += fy
-                                    aza += fz
-                                elif body_a:
-                                    axa += bx
-                                    aya += by
-                                    aza += bz
-                                Ab[k, 3] += drho_b
-                                if w > Ab[k, 4]:
-                                    Ab[k, 4] = w
-                                if fluid_b:
-                                    Ab[k, 0] -= fx
-                                    Ab[k, 1] -= fy
-                                    Ab[k, 2] -= fz
-                                elif body_b:
-                                    Ab[k, 0] -= bx
-                                    Ab[k, 1] -= by
-                                    Ab[k, 2] -= bz
-                        A[a, 0] += axa
-                        A[a, 1] += aya
-                        A[a, 2] += aza
-                        A[a, 3] += dra
-                        if vdta > A[a, 4]:
-                            A[a, 4] = vdta
-                        if SPS:
-                            if fluid_a:
-                                gv[a, 0] += gxx
-                                gv[a, 1] += gyy
-                                gv[a, 2] += gzz
-                                gv[a, 3] += gxy
-                                gv[a, 4] += gxz
-                                gv[a, 5] += gyz
-
-    @nb.njit(cache=True, parallel=parallel, nogil=True, error_model="numpy")
-    def interact(n, threads, S, kind, cstart, ng, lg, dmin, csize, par, slabs, slab_work, A, tau,
-                 gv, soa):
-        _parallel_build = PARALLEL  # noqa: F841 (see above)
-        # The pair loop reads its neighbours from structure-of-arrays copies (one contiguous
-        # array per field, in soa, the binning's scratch buffer, so no memory is added) with
-        # 1/rho beside them, so a pair divides once (docs/fluid.md, Performance).
-        gx = par[P_GX]
-        gy = par[P_GY]
-        gz = par[P_GZ]
-        # The copy and the final scaling are serial loops: each costs under 1 % of the pair
-        # loop, and a parallel region costs a small scene more than that (see below)
-        for i in range(n):
-            for j in range(8):
-                soa[j, i] = S[i, j]
-            soa[8, i] = 1.0 / S[i, 6]
-            for j in range(5):
-                A[i, j] = 0.0
-            if SPS:
-                for j in range(6):
-                    gv[i, j] = 0.0
         # Each pair once, its terms added to both particles. Race-free on several threads by
         # colouring: slabs of cells (see bin_sort) wide enough that a slab's pairs, which
         # reach REACH cells beyond it, never touch the next slab but one; the even slabs run
@@ -518,42 +292,262 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         # estimated work. Within a colour no two slabs write to one particle, so the order
         # of a particle's terms, and the result, do not depend on the thread count.
         nslab = slabs[1]
-        work = 0.0
-        for k in range(nslab):
-            work += slab_work[k]
-        if nslab <= 1 or not PARALLEL or work < PARALLEL_MIN_WORK:
-            # one thread, the slabs in colour order (the same order of terms as below)
-            for colour in range(2 if nslab > 1 else 1):
-                for k in range(colour, nslab, 2):
-                    slab(k, S, kind, cstart, ng, lg, dmin, csize, par, slabs, A, tau, gv, soa)
-        else:
-            nt = threads
-            runs = np.empty(nt + 1, np.int64)
-            for colour in range(2):
-                ncol = (nslab - colour + 1) // 2      # slabs colour, colour + 2, ...
-                total = 0.0
-                for k in range(ncol):
-                    total += slab_work[2 * k + colour]
-                # each run ends at the slab boundary nearest its share of the work
-                runs[0] = 0
-                acc = 0.0
-                t = 1
-                for k in range(ncol):
-                    w = slab_work[2 * k + colour]
-                    while t < nt and acc + w >= total * t / nt:
-                        target = total * t / nt
-                        runs[t] = k + 1 if acc + w - target < target - acc else k
-                        if runs[t] < runs[t - 1]:
-                            runs[t] = runs[t - 1]
-                        t += 1
-                    acc += w
-                while t <= nt:
-                    runs[t] = ncol
-                    t += 1
-                for t in nb.prange(nt):
-                    for k in range(runs[t], runs[t + 1]):
-                        slab(2 * k + colour, S, kind, cstart, ng, lg, dmin, csize, par, slabs,
-                             A, tau, gv, soa)
+        ncolour = 2 if nslab > 1 else 1
+        nt = threads if PARALLEL else 1
+        runs = np.empty(nt + 1, np.int64)
+        for colour in range(ncolour):
+            ncol = (nslab - colour + ncolour - 1) // ncolour   # slabs colour, colour + 2, ...
+            total = 0.0
+            for ks in range(ncol):
+                total += slab_work[ncolour * ks + colour]
+            # each run ends at the slab boundary nearest its share of the work
+            runs[0] = 0
+            sacc = 0.0
+            tt = 1
+            for ks in range(ncol):
+                sw = slab_work[ncolour * ks + colour]
+                while tt < nt and sacc + sw >= total * tt / nt:
+                    target = total * tt / nt
+                    runs[tt] = ks + 1 if sacc + sw - target < target - sacc else ks
+                    if runs[tt] < runs[tt - 1]:
+                        runs[tt] = runs[tt - 1]
+                    tt += 1
+                sacc += sw
+            while tt <= nt:
+                runs[tt] = ncol
+                tt += 1
+            for th in nb.prange(nt):
+                rs = np.empty(NHALF, np.int64)
+                re = np.empty(NHALF, np.int64)
+                sxa = np.zeros(NHALF)
+                sya = np.zeros(NHALF)
+                sza = np.zeros(NHALF)
+                for ks in range(runs[th], runs[th + 1]):
+                    s = ncolour * ks + colour
+                    axis = slabs[0]
+                    x0, x1, y0, y1, z0, z1 = 0, nx, 0, ny, 0, nz
+                    if axis == 0:
+                        x0, x1 = slabs[2 + s], slabs[3 + s]
+                    elif axis == 1:
+                        y0, y1 = slabs[2 + s], slabs[3 + s]
+                    else:
+                        z0, z1 = slabs[2 + s], slabs[3 + s]
+                    for cz in range(z0, z1):
+                        for cy in range(y0, y1):
+                            crow = (cz * ny + cy) * nx
+                            for cx in range(x0, x1):
+                                for a in range(cstart[crow + cx], cstart[crow + cx + 1]):
+                                    ka = kind[a]
+                                    fluid_a = ka == FLUID
+                                    nr = forward_ranges(a, cx, cy, cz, X[a], Y[a], Z[a], cstart, ng, lg,
+                                                        dmin, csize, four_h2, rs, re, sxa, sya, sza, PX, PY, PZ,
+                                            TWO_D)
+                                    xa = X[a]
+                                    ya = Y[a]
+                                    za = Z[a]
+                                    vxa = VX[a]
+                                    vya = VY[a]
+                                    vza = VZ[a]
+                                    rhoa = RHO[a]
+                                    inv_rhoa = IRHO[a]
+                                    pa = PR[a]
+                                    body_a = BODIES and ka == BODY
+                                    pa_dyn = pa
+                                    if BODY_DYNAMIC:
+                                        ph = rho0 * (gx * xa + gy * ya + gz * za) - hconst
+                                        pa_dyn = pa - (ph if ph > 0.0 else 0.0)
+                                    dra = 0.0
+                                    vdta = 0.0
+                                    axa = 0.0
+                                    aya = 0.0
+                                    aza = 0.0
+                                    if SPS:
+                                        t0 = tau[a, 0]
+                                        t1 = tau[a, 1]
+                                        t2 = tau[a, 2]
+                                        t3_ = tau[a, 3]
+                                        t4 = tau[a, 4]
+                                        t5 = tau[a, 5]
+                                        gxx = 0.0
+                                        gyy = 0.0
+                                        gzz = 0.0
+                                        gxy = 0.0
+                                        gxz = 0.0
+                                        gyz = 0.0
+                                    for r in range(nr):
+                                        b0 = rs[r]
+                                        b1 = re[r]
+                                        # the image of a that the range's particles see
+                                        xi = xa + sxa[r] if PX else xa
+                                        yi = ya + sya[r] if PY else ya
+                                        zi = za + sza[r] if PZ else za
+                                        # views of the range: the inner loop's index runs from 0, so no
+                                        # access needs the negative-index fix-up
+                                        xb = X[b0:b1]
+                                        yb = Y[b0:b1]
+                                        zb = Z[b0:b1]
+                                        vxb = VX[b0:b1]
+                                        vyb = VY[b0:b1]
+                                        vzb = VZ[b0:b1]
+                                        rhobs = RHO[b0:b1]
+                                        pbs = PR[b0:b1]
+                                        irhobs = IRHO[b0:b1]
+                                        kb_ = kind[b0:b1]
+                                        Ab = A[b0:b1]
+                                        if SPS:
+                                            taub = tau[b0:b1]
+                                            gvb = gv[b0:b1]
+                                        for k in range(b1 - b0):
+                                            kb = kb_[k]
+                                            fluid_b = kb == FLUID
+                                            if not (fluid_a or fluid_b):
+                                                continue   # walls and bodies do not interact
+                                            ddx = xi - xb[k]
+                                            ddy = yi - yb[k]
+                                            ddz = zi - zb[k]
+                                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                                            if r2 >= four_h2:
+                                                continue
+                                            # gradW = grad_a W_ab / c_grad; every term below leaves out
+                                            # the factor m c_grad, applied per particle after the loop
+                                            t3 = wendland_t3(math.sqrt(r2) * inv_h)
+                                            grx = t3 * ddx
+                                            gry = t3 * ddy
+                                            grz = t3 * ddz
+                                            rdotgw = t3 * r2
+                                            dvx = vxa - vxb[k]
+                                            dvy = vya - vyb[k]
+                                            dvz = vza - vzb[k]
+                                            rhob = rhobs[k]
+                                            pb = pbs[k]
+                                            inv_rhob = irhobs[k]
+                                            # 1/(r^2+eta^2) and 1/(rho_a+rho_b) from one division
+                                            r2e = r2 + eta2
+                                            rho_sum = rhoa + rhob
+                                            d_inv = 1.0 / (r2e * rho_sum)
+                                            inv_r2e = d_inv * rho_sum
+                                            inv_rho_sum = d_inv * r2e
+                                            vdotr = dvx * ddx + dvy * ddy + dvz * ddz
+                                            vdotgw = dvx * grx + dvy * gry + dvz * grz
+                                            both = fluid_a and fluid_b
+                                            # continuity and diffusion, each side with its own densities
+                                            # (the diffusion is antisymmetric and between fluid only)
+                                            dd = 0.0
+                                            if DDT == DDT_MOLTENI:
+                                                if both:
+                                                    dd = diffusion_molteni(khcs, rhoa, rhob, rdotgw, inv_r2e)
+                                            elif DDT == DDT_FOURTAKAS:
+                                                if both:
+                                                    dd = diffusion_fourtakas(khcs, rhoa, rhob, rdotgw, inv_r2e,
+                                                                             ghyd_x * ddx + ghyd_y * ddy
+                                                                             + ghyd_z * ddz)
+                                            drho_a = density_rate(rhoa, vdotgw, dd, inv_rhob)
+                                            drho_b = density_rate(rhob, vdotgw, -dd, inv_rhoa)
+                                            # momentum: the pair force on a; b gets its opposite
+                                            vf = 1.0 if both else bfac
+                                            pv = 0.0
+                                            if VISC == VISC_ARTIFICIAL:
+                                                pv = vf * artificial_viscosity(ah2, vdotr, inv_r2e,
+                                                                               inv_rho_sum)
+                                            pf = pressure_gradient(pa, pb, inv_rhoa, inv_rhob) + pv
+                                            fx = pf * grx
+                                            fy = pf * gry
+                                            fz = pf * grz
+                                            lvx = 0.0
+                                            lvy = 0.0
+                                            lvz = 0.0
+                                            if VISC != VISC_ARTIFICIAL:
+                                                lv = vf * laminar_viscosity(four_nu, rdotgw, inv_r2e,
+                                                                            inv_rho_sum)
+                                                lvx = lv * dvx
+                                                lvy = lv * dvy
+                                                lvz = lv * dvz
+                                                fx += lvx
+                                                fy += lvy
+                                                fz += lvz
+                                            if SPS:
+                                                if both:   # sub-particle stress and velocity gradient
+                                                    sxx = t0 + taub[k, 0]
+                                                    syy = t1 + taub[k, 1]
+                                                    szz = t2 + taub[k, 2]
+                                                    sxy = t3_ + taub[k, 3]
+                                                    sxz = t4 + taub[k, 4]
+                                                    syz = t5 + taub[k, 5]
+                                                    fx += sxx * grx + sxy * gry + sxz * grz
+                                                    fy += sxy * grx + syy * gry + syz * grz
+                                                    fz += sxz * grx + syz * gry + szz * grz
+                                                    # -(v_ab (x) gradW), symmetrised; each side times the
+                                                    # other's 1/rho
+                                                    qxx = -dvx * grx
+                                                    qyy = -dvy * gry
+                                                    qzz = -dvz * grz
+                                                    qxy = -(dvx * gry + dvy * grx)
+                                                    qxz = -(dvx * grz + dvz * grx)
+                                                    qyz = -(dvy * grz + dvz * gry)
+                                                    gxx += qxx * inv_rhob
+                                                    gyy += qyy * inv_rhob
+                                                    gzz += qzz * inv_rhob
+                                                    gxy += qxy * inv_rhob
+                                                    gxz += qxz * inv_rhob
+                                                    gyz += qyz * inv_rhob
+                                                    gvb[k, 0] += qxx * inv_rhoa
+                                                    gvb[k, 1] += qyy * inv_rhoa
+                                                    gvb[k, 2] += qzz * inv_rhoa
+                                                    gvb[k, 3] += qxy * inv_rhoa
+                                                    gvb[k, 4] += qxz * inv_rhoa
+                                                    gvb[k, 5] += qyz * inv_rhoa
+                                            w = abs(vdotr) * inv_r2e
+                                            body_b = BODIES and kb == BODY
+                                            bx = fx
+                                            by = fy
+                                            bz = fz
+                                            if BODY_DYNAMIC:
+                                                if body_a or body_b:
+                                                    # the body's side: the pressures less the still water's
+                                                    ph = rho0 * (gx * xb[k] + gy * yb[k] + gz * zb[k]) \
+                                                        - hconst
+                                                    pb_dyn = pb - (ph if ph > 0.0 else 0.0)
+                                                    pfd = pressure_gradient(pa_dyn, pb_dyn, inv_rhoa,
+                                                                            inv_rhob) + pv
+                                                    bx = pfd * grx + lvx
+                                                    by = pfd * gry + lvy
+                                                    bz = pfd * grz + lvz
+                                            dra += drho_a
+                                            if w > vdta:
+                                                vdta = w
+                                            if fluid_a:
+                                                axa += fx
+                                                aya += fy
+                                                aza += fz
+                                            elif body_a:
+                                                axa += bx
+                                                aya += by
+                                                aza += bz
+                                            Ab[k, 3] += drho_b
+                                            if w > Ab[k, 4]:
+                                                Ab[k, 4] = w
+                                            if fluid_b:
+                                                Ab[k, 0] -= fx
+                                                Ab[k, 1] -= fy
+                                                Ab[k, 2] -= fz
+                                            elif body_b:
+                                                Ab[k, 0] -= bx
+                                                Ab[k, 1] -= by
+                                                Ab[k, 2] -= bz
+                                    A[a, 0] += axa
+                                    A[a, 1] += aya
+                                    A[a, 2] += aza
+                                    A[a, 3] += dra
+                                    if vdta > A[a, 4]:
+                                        A[a, 4] = vdta
+                                    if SPS:
+                                        if fluid_a:
+                                            gv[a, 0] += gxx
+                                            gv[a, 1] += gyy
+                                            gv[a, 2] += gzz
+                                            gv[a, 3] += gxy
+                                            gv[a, 4] += gxz
+                                            gv[a, 5] += gyz
         # the factor m c_grad the pair terms left out (physics.py), and gravity
         k_pair = par[P_MASS] * par[P_CGRAD]
         for i in range(n):
@@ -567,7 +561,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
                 for j in range(6):
                     gv[i, j] *= k_pair
 
-    interact.pair_loop = slab   # for the benchmark's look at the compiled code
+    interact.pair_loop = interact   # for the benchmark's look at the compiled code
     return interact
 
 
