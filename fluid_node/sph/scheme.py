@@ -58,8 +58,10 @@ SLAB_MIN = (2 * REACH, 2 * REACH, REACH)
 N_SLABS = 64
 
 # LLVM may fuse multiply-adds and use reciprocals in the pair loop; no 'nnan'/'ninf', so
-# non-finite values still propagate to the divergence checks
-FASTMATH = {"contract", "arcp", "nsz", "reassoc"}
+# non-finite values still propagate to the divergence checks; no 'reassoc', because the loop
+# is compiled both inside a parallel region and serially, and reassociated sums would then
+# differ between the two builds (test_parallel caught it)
+FASTMATH = {"contract", "arcp", "nsz"}
 
 # load-balance weights: a boundary particle sums only continuity from fluid neighbours
 W_FLUID, W_BOUND = 1.0, 0.35
