@@ -242,7 +242,7 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         gy = par[P_GY]
         gz = par[P_GZ]
         # The copy and the final scaling are serial loops: each costs under 1 % of the pair
-        # loop, and a parallel region costs a small scene more than that (see below)
+        # loop, and a parallel region costs a small scene more than that (docs/fluid.md)
         for i in range(n):
             for j in range(8):
                 soa[j, i] = S[i, j]
@@ -252,12 +252,6 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
             if SPS:
                 for j in range(6):
                     gv[i, j] = 0.0
-        # Each pair once, its terms added to both particles. Race-free on several threads by
-        # colouring: slabs of cells (see bin_sort) wide enough that a slab's pairs, which
-        # reach REACH cells beyond it, never touch the next slab but one; the even slabs run
-        # first, then the odd ones, each colour split among the threads in runs of equal
-        # estimated work. Within a colour no two slabs write to one particle, so the order
-        # of a particle's terms, and the result, do not depend on the thread count.
         X = soa[0]
         Y = soa[1]
         Z = soa[2]
@@ -278,9 +272,6 @@ def _make_interaction(dim, visc, ddt, px, py, pz, parallel, bodies=False, body_d
         khcs = par[P_KH_CS]
         hyd = par[P_HYD]
         bfac = par[P_BFAC]
-        gx = par[P_GX]
-        gy = par[P_GY]
-        gz = par[P_GZ]
         # Fourtakas' hydrostatic density difference rho_b^H - rho_a^H = -(rho0/cs^2) g.r_ab
         ghyd_x = -hyd * gx
         ghyd_y = -hyd * gy
