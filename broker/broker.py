@@ -34,6 +34,7 @@ from protocol.messages import (MAX_CONTROL_BYTES, PROTOCOL_VERSION, RAGGED, Mess
                                MsgType, ProtocolError, check_control, decode, encode)
 from protocol.runner import signal_cause
 from protocol.session import Keys
+from protocol.topology import Topology
 
 from .results import ResultsWriteError, ResultsWriter
 
@@ -101,6 +102,10 @@ class Broker:
         self.run_id = run_id
         self.out_dir = Path(out_dir)
         names = case["coupling"]["participants"]
+        self.topology = Topology.from_exchange(names, case["coupling"]["exchange"])
+        # the participant whose windows are the run's (it proposes them): the hub, or the
+        # one participant of a scene without bodies
+        self.leader = self.topology.hub or names[0]
         self.members = {n: Member(n, case[n]["node"]) for n in names}
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self._queued_bytes = 0
@@ -265,58 +270,66 @@ class Broker:
               flush=True)
 
     def _coupling_summary(self) -> dict | None:
-        """What the coupling itself cost: in a serial scheme the first participant waits
-        while the second computes, so its waiting beyond the second's compute time is the
-        exchange (messages, wake-ups, checks). Printed to the broker's log, kept in
-        status.json."""
-        names = self.case["coupling"]["participants"]
-        if len(names) != 2 or not self.members[names[0]].windows:
+        """What the coupling itself cost: in a serial scheme the hub waits while the leaves
+        compute (at once, each in its process), so its waiting beyond the slowest leaf's
+        compute time is the exchange (messages, wake-ups, checks). Printed to the broker's
+        log, kept in status.json."""
+        hub = self.topology.hub
+        if hub is None or not self.members[hub].windows:
             return None
-        a, b = (self.members[n] for n in names)
+        a = self.members[hub]
+        leaves = [self.members[n] for n in self.topology.leaves]
+        slowest = max(b.compute_s for b in leaves)
         wall = time.monotonic() - self.run_started
-        # Work the first participant overlapped with its wait is not lost time: the
-        # exchange costs the run only what the wait exceeds both the peer's compute and it.
+        # Work the hub overlapped with its wait is not lost time: the exchange costs the run
+        # only what the wait exceeds both the leaves' compute and it.
         if self.case["coupling"]["scheme"] == "parallel-explicit":
-            overhead = max(0.0, a.wait_s - max(0.0, b.compute_s - a.compute_s) - a.overlap_s)
+            overhead = max(0.0, a.wait_s - max(0.0, slowest - a.compute_s) - a.overlap_s)
         else:
-            overhead = max(0.0, a.wait_s - b.compute_s - a.overlap_s)
+            overhead = max(0.0, a.wait_s - slowest - a.overlap_s)
         summary = {"windows": a.windows, "wall_s": round(wall, 3),
-                   f"{a.name}_compute_s": round(a.compute_s, 3),
-                   f"{b.name}_compute_s": round(b.compute_s, 3),
-                   f"{a.name}_overlap_s": round(a.overlap_s, 3),
-                   "overhead_s": round(overhead, 3),
-                   "overhead_per_window_us": round(1e6 * overhead / a.windows, 1),
-                   "overhead_fraction": round(overhead / wall, 5) if wall > 0 else None}
+                   f"{a.name}_compute_s": round(a.compute_s, 3)}
+        summary.update({f"{b.name}_compute_s": round(b.compute_s, 3) for b in leaves})
+        summary.update({f"{a.name}_overlap_s": round(a.overlap_s, 3),
+                        "overhead_s": round(overhead, 3),
+                        "overhead_per_window_us": round(1e6 * overhead / a.windows, 1),
+                        "overhead_fraction": round(overhead / wall, 5) if wall > 0 else None})
+        computed = ", ".join(f"{b.name} {b.compute_s:.1f} s" for b in leaves)
         print(f"cosim: coupling: {a.windows} windows in {wall:.1f} s; {a.name} computed "
-              f"{a.compute_s:.1f} s, {b.name} {b.compute_s:.1f} s; exchange overhead "
+              f"{a.compute_s:.1f} s, {computed}; exchange overhead "
               f"{overhead:.2f} s ({summary['overhead_per_window_us']:.0f} us per window, "
               f"{100 * overhead / wall:.1f} % of the wall time)", flush=True)
         return summary
 
     def _check_interfaces(self) -> dict:
-        """Both sides must couple the same bodies with the same node counts; a count the
-        first participant leaves open (None: the fluid takes the beam as it comes) is the
-        second's. Returns {body: nodes}, sent to everyone with START."""
-        names = self.case["coupling"]["participants"]
-        if len(names) == 1:
-            if self.members[names[0]].interface["bodies"]:
-                raise RunFailed(f"participant {names[0]!r} couples bodies "
-                                f"{sorted(self.members[names[0]].interface['bodies'])} but the "
-                                f"case names no second participant to provide them")
-            return {}
-        a, b = (self.members[n] for n in names)
-        ba, bb = a.interface["bodies"], b.interface["bodies"]
-        if set(ba) != set(bb):
-            raise RunFailed(f"interfaces do not match: {a.name!r} couples bodies {sorted(ba)}, "
-                            f"{b.name!r} provides {sorted(bb)}")
-        for body in ba:
-            if bb[body] is None:
-                raise RunFailed(f"participant {b.name!r} declared body {body!r} without a "
+        """Every participant must couple the bodies coupling.exchange gives it, a body with
+        the same node count on both sides; a count the hub leaves open (None: the fluid
+        takes the beam as it comes) is the state writer's. Returns {body: nodes}, sent to
+        everyone with START."""
+        topo = self.topology
+        for name, m in self.members.items():
+            declared = set(m.interface["bodies"])
+            expected = set(topo.bodies_of(name))
+            if declared != expected:
+                if not expected:
+                    raise RunFailed(f"participant {name!r} couples bodies {sorted(declared)} "
+                                    f"but the case names no participant to exchange them with "
+                                    f"(coupling.exchange)")
+                raise RunFailed(f"interfaces do not match: {name!r} couples bodies "
+                                f"{sorted(declared)}, the case's coupling.exchange gives it "
+                                f"{sorted(expected)}")
+        counts = {}
+        for body, owner in topo.owners.items():
+            n = self.members[owner].interface["bodies"][body]
+            if n is None:
+                raise RunFailed(f"participant {owner!r} declared body {body!r} without a "
                                 f"node count")
-            if ba[body] is not None and ba[body] != bb[body]:
-                raise RunFailed(f"interfaces do not match: body {body!r} has {ba[body]} nodes in "
-                                f"{a.name!r} and {bb[body]} in {b.name!r}")
-        return dict(bb)
+            given = self.members[topo.hub].interface["bodies"][body]
+            if given is not None and given != n:
+                raise RunFailed(f"interfaces do not match: body {body!r} has {given} nodes in "
+                                f"{topo.hub!r} and {n} in {owner!r}")
+            counts[body] = n
+        return counts
 
     def _run_phase(self) -> None:
         end = self.case["run"]["end_time"]
@@ -391,7 +404,7 @@ class Broker:
                         f"{now - stalled[0].progress_at:.0f} s; {doing} ({how})")
 
     def _progress(self, end: float) -> None:
-        first = self.members[self.case["coupling"]["participants"][0]]
+        first = self.members[self.leader]
         elapsed = time.monotonic() - self.started
         t = first.last_time
         rate = first.windows / elapsed if elapsed > 0 else 0.0
@@ -484,7 +497,7 @@ class Broker:
             m.progress_at = time.monotonic()
             self._write(self.writer.windows, m.name, windows, msg.arrays,
                         time.monotonic() - self.started)
-            if m.name == self.case["coupling"]["participants"][0]:
+            if m.name == self.leader:
                 self.windows_done = m.windows
         elif msg.type == MsgType.DONE:
             end, t = self.case["run"]["end_time"], float(msg.meta.get("time", 0.0))

@@ -17,6 +17,7 @@ import tomllib
 from pathlib import Path
 
 from protocol.session import is_endpoint
+from protocol.topology import EXCHANGE, resolve_exchange
 from protocol.schema import CaseError, Table, non_negative, optional, positive, required, \
     validate
 
@@ -63,11 +64,17 @@ RUN = Table({
 })
 
 COUPLING = Table({
-    "participants": required(list, "the participants: the first proposes windows, writes "
-                             "loads and reads states (the fluid); the second reads loads and "
-                             "writes states (the structure). One alone runs uncoupled (a "
-                             "scene without bodies)", item=str,
-                             check=lambda xs: len(xs) in (1, 2), expect="a list of 1 or 2 names"),
+    "participants": required(list, "the participants, each a table of its own; who writes "
+                             "which body's loads and states is coupling.exchange. One alone "
+                             "runs uncoupled (a scene without bodies)", item=str,
+                             check=lambda xs: len(xs) >= 1, expect="a list of at least 1 name"),
+    "exchange": optional(list, [], "the data contract: [[coupling.exchange]] tables, each "
+                         "with data (\"loads\" or \"state\"), from, to and bodies (empty: "
+                         "every body of the state writer). One participant, the hub (the "
+                         "fluid), writes every body's loads and proposes the windows; the "
+                         "others write the states of their own bodies. Empty: each structure "
+                         "participant writes the state of the bodies in its table and the "
+                         "case's one other participant their loads", item=EXCHANGE),
     "scheme": optional(str, "serial-explicit", "coupling scheme", choices=SCHEMES),
     "window": optional(float, 0.0, "fixed window size; 0 lets the first participant propose "
                        "each window (serial schemes only). Otherwise at least MIN_TIME = 1e-9 s "
@@ -170,8 +177,9 @@ def validate_case(raw: dict, origin: str, report=None) -> dict:
                  open_keys=lambda key, value, where: value)
     case = validate(spec, raw, "", origin)
     names = case["coupling"]["participants"]
-    if len(names) == 2 and names[0] == names[1]:
-        raise CaseError(f"{origin}: coupling.participants names {names[0]!r} twice")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise CaseError(f"{origin}: coupling.participants names {twice[0]!r} twice")
     for extra in set(case) - set(FIXED) - set(names):
         raise CaseError(f"{origin}: unknown key {extra!r}; expected one of: "
                         f"{', '.join(list(FIXED) + list(names))}")
@@ -185,6 +193,7 @@ def validate_case(raw: dict, origin: str, report=None) -> dict:
         if not isinstance(section, dict):
             raise CaseError(f"{origin}: [{name}] must be a table")
         case[name] = validate_section(section, name, origin)
+    case["coupling"]["exchange"] = resolve_exchange(case, origin)
     if case["coupling"]["scheme"] == "parallel-explicit" and case["coupling"]["window"] <= 0:
         raise CaseError(f"{origin}: coupling.window must be positive for the parallel-explicit "
                         f"scheme (both participants advance at once, so neither can propose it)")

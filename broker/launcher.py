@@ -306,7 +306,10 @@ class Launcher:
         try:
             from .results import open_results
             with open_results(path) as f:
-                first = self.case["coupling"]["participants"][0]
+                from protocol.topology import Topology
+                c = self.case["coupling"]
+                first = Topology.from_exchange(c["participants"], c["exchange"]).hub or \
+                    c["participants"][0]
                 return int(f[f"coupling/{first}/window"].shape[0])
         except Exception:  # noqa: BLE001
             return 0

@@ -276,7 +276,7 @@ def solve(p, section: dict) -> None:
             write(b.name, loads)
             # window 0 is left out: a structure may start from a state it computed after
             # the initial exchange (initial = "static"), a jump that is not the coupling's
-            if dt > 0 and p.window > 0:
+            if dt > 0 and p.window_index > 0:
                 b.sent(loads.force, dt)
 
     if bodies:   # the loads at the start time, from the fluid at rest around the bodies
@@ -312,36 +312,36 @@ def solve(p, section: dict) -> None:
         w = body_cfg[b.name]["width"] if dim == 2 else 1.0
         return 0.01 * section["rho0"] * g * section["dp"] ** (dim + 1) * w
 
-    fixed = p.settings.window > 0
-    end_time = p.settings.end_time
+    fixed = p.fixed_window > 0
+    end_time = p.end_time
     checkpoint = None
     try:
         while p.is_coupling_ongoing():
             if p.requires_writing_checkpoint():
                 checkpoint = solver.save_state()
-            window = p.window_size()   # a repeated (implicit) window keeps its size
+            window = p.max_window_size()   # a repeated (implicit) window keeps its size
             if bodies:
-                if p.iteration == 0:
+                if not p.repeating:
                     for b in bodies.values():
                         b.account(p.read(b.name))
                         b.check_energy(body_cfg[b.name]["energy_limit"], solver.time,
                                        energy_floor(b))
-                place(p.read, window, repeat=p.iteration > 0)
-                if p.iteration == 0:
+                place(p.read, window, repeat=p.repeating)
+                if not p.repeating:
                     for b in bodies.values():
                         check_walls(b)
             t_start = solver.time
             finisher = None
             if not fixed:
                 # one SPH step per window, clipped to the end time
-                dt = min(solver.stable_dt(), window) if p.iteration == 0 else window
+                dt = window if p.repeating else min(solver.stable_dt(), window)
                 last_window = dt >= p.max_window_size()
                 solver.begin_step(dt)
                 for b in enveloped.values():
                     b.impulse[:] = solver.body_forces(b.name)
                 window = dt
                 if bodies and not last_window and not solver.probes_due_at(t_start + dt) \
-                        and not snapshots.due(t_start, t_start + dt, p.window == 0):
+                        and not snapshots.due(t_start, t_start + dt, p.window_index == 0):
                     # The loads are known at mid-step: send them, and let the rest of the
                     # step (corrector, checks, binning; GIL released) run while the
                     # structure computes, instead of waiting idle for its answer.
@@ -373,7 +373,7 @@ def solve(p, section: dict) -> None:
                 last_window = end_time - solver.time <= 1e-9 * max(1.0, end_time)
                 if solver.probes_due() or last_window:
                     sample()
-                if last_window or snapshots.due(t_start, solver.time, p.window == 0):
+                if last_window or snapshots.due(t_start, solver.time, p.window_index == 0):
                     snapshots.record(p, solver)
                 p.advance(window)
             else:

@@ -27,9 +27,9 @@ def solve(p, section: dict) -> None:
     while p.is_coupling_ongoing():
         dt = min(s["window"], p.max_window_size())
         p.read(body)
-        loads = loads_at(p.t + dt)   # the load at the window's end, held over the window
+        loads = loads_at(p.time + dt)   # the load at the window's end, held over the window
         p.write(body, loads)
-        p.record(f"participants/{name}/time", p.t + dt)
+        p.record(f"participants/{name}/time", p.time + dt)
         p.record(f"participants/{name}/force", loads.force[idx])
         p.advance(dt)
 

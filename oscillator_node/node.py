@@ -40,15 +40,15 @@ def solve(p, section: dict) -> None:
     while p.is_coupling_ongoing():
         if p.requires_writing_checkpoint():
             saved = (u, v, a, n)
-        dt = min(s["window"] * pattern[n % len(pattern)], p.max_window_size()) \
-            if p.iteration == 0 else p.window_size()
+        dt = p.max_window_size() if p.repeating else \
+            min(s["window"] * pattern[n % len(pattern)], p.max_window_size())
         u2_end = partner_u(p.read(body))
         keff = k1 + k12 + 4 * m / dt ** 2
         u_new = (k12 * u2_end + m * (4 * u / dt ** 2 + 4 * v / dt + a)) / keff
         v_new = 2 * (u_new - u) / dt - v
         a_new = 4 * (u_new - u) / dt ** 2 - 4 * v / dt - a
         p.write(body, load(u_new, u2_end))
-        p.record(f"participants/{p.name}/time", p.t + dt)
+        p.record(f"participants/{p.name}/time", p.time + dt)
         p.record(f"participants/{p.name}/displacement", u_new)
         p.record(f"participants/{p.name}/velocity", v_new)
         p.advance(dt)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAGIC = b"CSIM"
 _HEADER = struct.Struct("<4sHBBqiHIdd")
 
@@ -37,8 +37,9 @@ class MsgType(enum.IntEnum):
     CONFIG = 2      # broker -> participant: its case section and the coupling settings
     INTERFACE = 3   # participant -> broker: bodies, node counts, declared outputs
     START = 4       # broker -> all: every participant is ready and compatible
-    LOADS = 5       # first -> second: nodal loads of every body for (window, iteration)
-    STATE = 6       # second -> first: nodal state of every body, with the verdict in flags
+    LOADS = 5       # hub -> leaf: nodal loads of the leaf's bodies for (window, iteration)
+    STATE = 6       # leaf -> hub: nodal state of the leaf's bodies
+    VERDICT = 7     # hub -> leaf (serial-implicit): repeat the window or move on, in flags
     REPORT = 9      # participant -> broker: per-window coupling log and output records
     DONE = 10       # participant -> broker: reached the end time, finalized
     STOP = 11       # broker -> all: the run is over
@@ -47,9 +48,10 @@ class MsgType(enum.IntEnum):
                     # watchdog's limit (see protocol.participant and broker.broker)
 
 
-# Flags of a STATE message: the verdict on the window. The iterate/converged decision rides
-# on the state it concerns because every extra message cost about 80 us per window here.
-FLAG_ITERATE = 1         # the window did not converge: repeat it with this (accelerated) state
+# Flags of a VERDICT (and of an explicit scheme's STATE, always converged): the verdict on
+# the window. The hub owns it in implicit schemes, since it measures every leaf's state at
+# once (protocol.schemes).
+FLAG_ITERATE = 1         # the window did not converge: repeat it
 FLAG_CONVERGED = 2       # the window is complete
 FLAG_NOT_CONVERGED = 4   # with FLAG_CONVERGED: the iteration limit was reached, the run goes on
 

@@ -58,7 +58,7 @@ def solve(p, section: dict) -> None:
     if section["backend"] == "fmu":   # the section-level fmu: one FMU for every body
         extra["fmu"] = section["fmu"]
     backend = cls(section["bodies"], tuple(section["gravity"]), **extra)
-    if p.settings.implicit and not backend.can_checkpoint:
+    if p.implicit and not backend.can_checkpoint:
         raise CouplingError(f"{p.name}: backend {section['backend']!r} cannot save and restore "
                             f"its state, so the serial-implicit scheme cannot repeat windows; "
                             f"use serial-explicit or parallel-explicit")
@@ -75,17 +75,17 @@ def solve(p, section: dict) -> None:
     p.initialize(bodies=counts, outputs=outputs)
     backend.set_initial_loads({b: p.read_initial(b) for b in counts})
     checkpoint = None
-    schedule = OutputSchedule(section["output_rate"], p.settings.end_time)
+    schedule = OutputSchedule(section["output_rate"], p.end_time)
     try:
         while p.is_coupling_ongoing():
             if p.requires_writing_checkpoint():
                 checkpoint = backend.save_state()
-            dt = p.window_size()
+            dt = p.max_window_size()
             loads = {b: p.read(b) for b in counts}
             try:
-                backend.advance(p.t, dt, loads)
+                backend.advance(p.time, dt, loads)
             except BackendError as e:
-                if p.peer is None:
+                if not p.coupled:
                     raise
                 # a structure that fails under a coupled load is, most often, being driven
                 # by an unstable exchange: say so
@@ -93,7 +93,7 @@ def solve(p, section: dict) -> None:
                                    f"instability (a light structure under explicit coupling):"
                                    f" try coupling.scheme = \"serial-implicit\" or a smaller "
                                    f"window") from None
-            t_end, window = p.t + dt, p.window
+            t_end, window = p.time + dt, p.window_index
             due = schedule.due(t_end, dt)
             for body, st in backend.state().items():
                 p.write(body, st)
@@ -104,7 +104,7 @@ def solve(p, section: dict) -> None:
                     p.record(f"bodies/{body}/tip_position", st.position[-1])
                     p.record(f"bodies/{body}/force", np.sum(loads[body].force, axis=0))
             p.advance(dt)
-            if due and p.window > window:   # converged: the row was kept
+            if due and p.window_index > window:   # converged: the row was kept
                 schedule.advance(t_end)
             if p.requires_reading_checkpoint():
                 backend.restore_state(checkpoint)

@@ -170,7 +170,7 @@ class RogueFirst:
             raise
 
     def send(self, raw: bytes) -> None:
-        self.p._session.put(Keys(self.run_id).data("mass2"), raw)
+        self.p.transport.session.put(Keys(self.run_id).data("mass2"), raw)
 
     def loads(self, window=0, force=None, shape=(1, 3)) -> Message:
         f = np.zeros(shape) if force is None else force
@@ -196,7 +196,7 @@ class RogueFirst:
 
 
 @pytest.mark.parametrize("defect, words", [
-    pytest.param("version", "protocol version 2 not supported", marks=pytest.mark.slow),
+    pytest.param("version", "protocol version 99 not supported", marks=pytest.mark.slow),
     pytest.param("shape", "'mass2/force' has shape (2, 3), expected (1, 3)",
                  marks=pytest.mark.slow),
     ("window", "expected window 0"),
@@ -208,7 +208,7 @@ def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
         # initialize() already sent the correct initial loads; window 0 comes broken.
         if defect == "version":
             raw = bytearray(encode(rogue.loads()))
-            raw[4:6] = (2).to_bytes(2, "little")
+            raw[4:6] = (99).to_bytes(2, "little")
             rogue.send(bytes(raw))
         elif defect == "shape":
             rogue.send(encode(rogue.loads(shape=(2, 3))))
