@@ -5,12 +5,12 @@ import numpy as np
 
 from protocol.data import NodalLoads
 
-from .section import validate_section
+from .section import loaded_bodies, validate_section
 
 
 def solve(p, section: dict) -> None:
     s = validate_section(section, p.name, "the case section sent by the broker")
-    body, n, idx = s["body"], s["nodes"], s["node_index"]
+    bodies, n, idx = loaded_bodies(s), s["nodes"], s["node_index"]
     force, moment = np.array(s["force"]), np.array(s["moment"])
 
     def loads_at(t: float) -> NodalLoads:
@@ -20,15 +20,16 @@ def solve(p, section: dict) -> None:
         loads.moment[idx] = ramp * moment
         return loads
 
-    p.write(body, loads_at(0.0))
+    for body in bodies:
+        p.write(body, loads_at(0.0))
     name = p.name
-    p.initialize(bodies={body: n}, outputs={f"participants/{name}/time": (),
-                                            f"participants/{name}/force": (3,)})
+    p.initialize(bodies={body: n for body in bodies},
+                 outputs={f"participants/{name}/time": (), f"participants/{name}/force": (3,)})
     while p.is_coupling_ongoing():
         dt = min(s["window"], p.max_window_size())
-        p.read(body)
         loads = loads_at(p.time + dt)   # the load at the window's end, held over the window
-        p.write(body, loads)
+        for body in bodies:
+            p.write(body, loads)
         p.record(f"participants/{name}/time", p.time + dt)
         p.record(f"participants/{name}/force", loads.force[idx])
         p.advance(dt)

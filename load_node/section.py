@@ -3,6 +3,7 @@
     [load]
     node = "load"
     body = "beam"           # the structure's body it loads
+    bodies = []             # or several bodies, each loaded alike (a meadow's cost benchmark)
     nodes = 21              # node count of that body (checked against the structure)
     node_index = -1         # which node: 0 = base, -1 = tip
     force = [0, 0, -20.0]   # N, global frame, full value after the ramp
@@ -12,7 +13,7 @@
 """
 from __future__ import annotations
 
-from protocol.schema import Table, non_negative, optional, positive, required, validate
+from protocol.schema import CaseError, Table, non_negative, optional, positive, required, validate
 
 
 def _vec(doc, unit):
@@ -21,8 +22,12 @@ def _vec(doc, unit):
 
 SECTION = Table({
     "node": required(str, "program of this participant", choices=("load",)),
-    "body": required(str, "name of the structure's body that receives the load"),
-    "nodes": required(int, "node count of that body", check=positive, expect="positive"),
+    "body": optional(str, "", "name of the structure's body that receives the load (or "
+                     "`bodies`)"),
+    "bodies": optional(list, [], "names of several bodies, each receiving the same load "
+                       "(possibly in different structure processes)", item=str),
+    "nodes": required(int, "node count of that body (of each)", check=positive,
+                      expect="positive"),
     "node_index": optional(int, -1, "loaded node: 0 is the base, -1 the tip"),
     "force": _vec("force at full load, global frame", "N"),
     "moment": _vec("moment at full load, global frame", "N m"),
@@ -35,7 +40,15 @@ SECTION = Table({
 def validate_section(raw: dict, where: str, origin: str) -> dict:
     section = validate(SECTION, raw, where, origin)
     n, i = section["nodes"], section["node_index"]
+    if bool(section["body"]) == bool(section["bodies"]):
+        raise CaseError(f"{origin}: {where} needs exactly one of `body` (a name) and `bodies` "
+                        f"(a list of names)")
+    if len(set(loaded_bodies(section))) != len(loaded_bodies(section)):
+        raise CaseError(f"{origin}: {where}.bodies names a body twice")
     if not -n <= i < n:
-        from protocol.schema import CaseError
         raise CaseError(f"{origin}: {where}.node_index = {i} is outside the body's {n} nodes")
     return section
+
+
+def loaded_bodies(section: dict) -> list[str]:
+    return section["bodies"] or [section["body"]]

@@ -3,6 +3,7 @@
     [mass1]
     node = "oscillator"
     partner = "mass2"           # the body of the other participant it is coupled to
+    partners = []               # or several bodies (a star of springs), each with k12
     mass = 1.0                  # kg
     stiffness = 39.478          # N/m, spring to the wall
     coupling_stiffness = 157.91 # N/m, spring to the partner
@@ -13,11 +14,14 @@
 """
 from __future__ import annotations
 
-from protocol.schema import Table, non_negative, optional, positive, required, validate
+from protocol.schema import CaseError, Table, non_negative, optional, positive, required, validate
 
 SECTION = Table({
     "node": required(str, "program of this participant", choices=("oscillator",)),
-    "partner": required(str, "name of the partner's body"),
+    "partner": optional(str, "", "name of the partner's body (or `partners`)"),
+    "partners": optional(list, [], "names of several partner bodies, each held to this mass "
+                         "by its own coupling spring (possibly in different structure "
+                         "processes)", item=str),
     "mass": required(float, "mass", unit="kg", check=positive, expect="positive"),
     "stiffness": required(float, "spring to the wall", unit="N/m", check=non_negative,
                           expect="zero or positive"),
@@ -36,4 +40,15 @@ SECTION = Table({
 
 
 def validate_section(raw: dict, where: str, origin: str) -> dict:
-    return validate(SECTION, raw, where, origin)
+    s = validate(SECTION, raw, where, origin)
+    if bool(s["partner"]) == bool(s["partners"]):
+        raise CaseError(f"{origin}: {where} needs exactly one of `partner` (a body name) and "
+                        f"`partners` (a list of body names)")
+    names = partner_bodies(s)
+    if len(set(names)) != len(names):
+        raise CaseError(f"{origin}: {where}.partners names a body twice: {names}")
+    return s
+
+
+def partner_bodies(section: dict) -> list[str]:
+    return section["partners"] or [section["partner"]]

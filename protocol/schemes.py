@@ -83,6 +83,7 @@ class Link:
                                for f, c in fields.items()}
                            for p, bodies in self.bodies.items()}
         self.last_dt = 0.0   # the dt of the last message received (a leaf's window size)
+        self._early: dict[str, Message] = {}
 
     def send(self, k, i, t, dt, data, flags=0, meta=None) -> None:
         run_id = self.transport.run_id
@@ -101,15 +102,32 @@ class Link:
                 {"residual": verdict.residual}, {}))
 
     def _next(self, types, k, i, waiting):
-        raw = self.transport.wait_data()
+        """The next message of window k, iteration i from one of `waiting`. In the
+        parallel scheme a leaf may run one window ahead of another (it needs only the hub's
+        loads): its next message waits here until the hub asks for that window."""
+        while True:
+            early = next((self._early.pop(p) for p in sorted(waiting) if p in self._early),
+                         None)
+            msg = early if early is not None else self._decode(self.transport.wait_data())
+            try:
+                if msg.sender in self.peers and msg.sender not in waiting:
+                    if msg.sender in self._early:
+                        raise ProtocolError(f"{msg.describe()}: {msg.sender!r} is more than "
+                                            f"one window ahead")
+                    self._early[msg.sender] = msg
+                    continue
+                if msg.sender not in waiting:
+                    raise ProtocolError(f"{msg.describe()}: expected it from "
+                                        f"{' or '.join(map(repr, sorted(waiting)))}")
+                return expect(msg, run_id=self.transport.run_id, types=types, window=k,
+                              iteration=i, shapes=None if types == MsgType.VERDICT
+                              else self._in_shapes[msg.sender])
+            except ProtocolError as e:
+                raise self.transport.reject(str(e)) from None
+
+    def _decode(self, raw: bytes) -> Message:
         try:
-            msg = decode(raw)
-            if msg.sender not in waiting:
-                raise ProtocolError(f"{msg.describe()}: expected it from "
-                                    f"{' or '.join(map(repr, sorted(waiting)))}")
-            return expect(msg, run_id=self.transport.run_id, types=types, window=k,
-                          iteration=i, shapes=None if types == MsgType.VERDICT
-                          else self._in_shapes[msg.sender])
+            return decode(raw)
         except ProtocolError as e:
             raise self.transport.reject(str(e)) from None
 
