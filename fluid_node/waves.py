@@ -488,3 +488,48 @@ def reflection_analysis(signals, time, positions, depth: float, period: float,
             incident_phase=float(np.angle(sol[0])), reflected_phase=float(np.angle(sol[1])),
             conditioning=cond, residual=float(np.sqrt(np.mean(abs(res) ** 2)))))
     return out
+
+
+# --------------------------------------------------------------------------- vegetation
+def vegetation_decay_coefficient(height, period, depth, stem_height, drag_coefficient,
+                                 frontal_area, g: float = G) -> float:
+    """Dalrymple, Kirby & Hwang's (1984) decay coefficient alpha [1/m] of a regular linear
+    wave over rigid emergent or submerged vegetation, so that H(x) = H0 / (1 + alpha x).
+
+    alpha = 4 / (9 pi) C_D a H0 k (sinh^3 k h_v + 3 sinh k h_v) /
+            ((sinh 2kh + 2kh) sinh kh)
+
+    with H0 the height at the meadow's leading edge ``height`` [m], h the ``depth`` [m],
+    h_v the ``stem_height`` [m] (at most h), C_D the ``drag_coefficient`` and a the
+    ``frontal_area`` per unit volume [1/m]: stem width times stems per unit bed area. It
+    comes from the energy flux balance with the quadratic drag of linear-theory velocities
+    (Mendez & Losada 2004 give the same for random waves with H_rms)."""
+    H0 = _positive("height", height, "m")
+    h = _positive("depth", depth, "m")
+    hv = _positive("stem_height", stem_height, "m")
+    if hv > h:
+        raise ValueError(f"stem_height {hv} m is above the depth {h} m; an emergent stem "
+                         f"acts over the depth: pass stem_height = depth")
+    cd = _positive("drag_coefficient", drag_coefficient)
+    a = _positive("frontal_area", frontal_area, "1/m")
+    k = wavenumber(period, h, g)
+    s = math.sinh(k * hv)
+    return (4.0 / (9.0 * math.pi) * cd * a * H0 * k * (s ** 3 + 3.0 * s)
+            / ((math.sinh(2 * k * h) + 2 * k * h) * math.sinh(k * h)))
+
+
+def effective_blade_length(length, cauchy, excursion_ratio) -> float:
+    """Luhar, Infantes & Nepf's (2017) effective length l_e [m] of a flexible blade of
+    ``length`` l in waves: the length of a rigid blade that gives the same drag,
+
+    l_e / l = 1 - (1 - 0.9 L^(-1/3)) / (1 + Ca^(-3/2) (8 + L^(3/2)))
+
+    with Ca = rho U_w^2 b l^3 / (E I) the Cauchy number (``cauchy``) and L = l / A_w the
+    ratio of the blade's length to the wave's orbital excursion A_w = U_w T / (2 pi)
+    (``excursion_ratio``). Rigid blades (Ca -> 0) keep their length; very flexible ones
+    tend to 0.9 L^(-1/3) l."""
+    l = _positive("length", length, "m")
+    ca = _positive("cauchy", cauchy)
+    lam = _positive("excursion_ratio", excursion_ratio)
+    return l * (1.0 - (1.0 - 0.9 * lam ** (-1.0 / 3.0))
+                / (1.0 + ca ** -1.5 * (8.0 + lam ** 1.5)))

@@ -35,7 +35,7 @@ def test_the_shipped_case_is_valid():
     (("backend = \"mass\"", "backend = \"nonsense\""), "mass2.backend must be"),
     (("node = \"oscillator\"", "node = \"weather\""), "mass1.node must be one of"),
     (("participants = [\"mass1\", \"mass2\"]", "participants = []"),
-     "coupling.participants must be a list of 1 or 2 names"),
+     "coupling.participants must be a list of at least 1 name"),
     (("participants = [\"mass1\", \"mass2\"]", "participants = [\"mass1\"]"),
      "unknown key 'mass2'"),
 ])

@@ -294,3 +294,42 @@ def test_reflection_input_errors():
         reflection_analysis(np.zeros((2, 10)), t[:10], [0.0, 0.5], 0.3, 2.0)
     with pytest.raises(ValueError, match="depth"):
         reflection_analysis(np.zeros((2, t.size)), t, [0.0, 0.5], 0.0, 2.0)
+
+
+def test_vegetation_decay_in_its_shallow_water_limit():
+    # kh -> 0 with stems through the depth: sinh x ~ x, sinh 2x + 2x ~ 4x, so
+    # alpha -> 4/(9 pi) C_D a H0 k (3 k h) / (4 k h k h) = C_D a H0 / (3 pi h), the
+    # shallow-water drag decay (Dalrymple et al. 1984, their long-wave limit).
+    from fluid_node.waves import vegetation_decay_coefficient
+    h, H0, cd, a = 0.05, 0.002, 1.0, 2.0
+    period = 200.0                      # kh ~ 2e-3
+    got = vegetation_decay_coefficient(H0, period, h, h, cd, a)
+    assert got == pytest.approx(cd * a * H0 / (3 * math.pi * h), rel=1e-4)
+
+
+def test_vegetation_decay_grows_with_stem_height_and_density():
+    from fluid_node.waves import vegetation_decay_coefficient as alpha
+    base = alpha(0.07, 2.0, 0.3, 0.2, 1.95, 3.33)
+    # linear in a, C_D and H0 (quadratic drag over the energy flux)
+    assert alpha(0.07, 2.0, 0.3, 0.2, 1.95, 6.66) == pytest.approx(2 * base, rel=1e-12)
+    assert alpha(0.14, 2.0, 0.3, 0.2, 1.95, 3.33) == pytest.approx(2 * base, rel=1e-12)
+    assert alpha(0.07, 2.0, 0.3, 0.1, 1.95, 3.33) < base < alpha(0.07, 2.0, 0.3, 0.3, 1.95, 3.33)
+    # the meadow of benchmarks/bench_meadow.py, by hand: k = 1.9288 1/m (kd = 0.579)
+    k = 1.92881
+    s = math.sinh(k * 0.2)
+    hand = 4 / (9 * math.pi) * 1.95 * 3.33 * 0.07 * k * (s ** 3 + 3 * s) / (
+        (math.sinh(2 * k * 0.3) + 2 * k * 0.3) * math.sinh(k * 0.3))
+    assert base == pytest.approx(hand, rel=1e-4)
+    with pytest.raises(ValueError, match="stem_height 0.4 m is above the depth 0.3 m"):
+        alpha(0.07, 2.0, 0.3, 0.4, 1.95, 3.33)
+    with pytest.raises(ValueError, match="frontal_area must be a positive"):
+        alpha(0.07, 2.0, 0.3, 0.2, 1.95, -1.0)
+
+
+def test_effective_length_limits_of_luhar_2017():
+    from fluid_node.waves import effective_blade_length as le
+    # stiff (Ca -> 0): the whole blade; very flexible (Ca -> inf): 0.9 L^(-1/3) of it
+    assert le(0.2, 1e-8, 4.0) == pytest.approx(0.2, rel=1e-9)
+    assert le(0.2, 1e12, 8.0) == pytest.approx(0.2 * 0.9 / 2.0, rel=1e-9)
+    # monotone in between: more flexible, shorter
+    assert le(0.2, 1.0, 4.0) > le(0.2, 10.0, 4.0) > le(0.2, 100.0, 4.0)
