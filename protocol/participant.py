@@ -221,8 +221,9 @@ class Participant:
         expected = set(self.topology.bodies_of(self.name))
         if set(self.bodies) != expected:
             raise CouplingError(
-                f"{self.name}: initialize() declares bodies {sorted(self.bodies)} but the "
-                f"case's coupling.exchange gives it {sorted(expected)}" if expected else
+                f"{self.name}: interfaces do not match: initialize() declares bodies "
+                f"{sorted(self.bodies)} but the case's coupling.exchange gives it "
+                f"{sorted(expected)}" if expected else
                 f"{self.name}: couples bodies {sorted(self.bodies)} but the case has no "
                 f"participant to exchange them with")
         missing = [b for b in self.bodies if b not in self._out]

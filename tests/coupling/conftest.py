@@ -50,15 +50,22 @@ def exact(t):
 def monolithic_trapezoid(dts, u0=1.0):
     """The same two-mass system integrated in one piece with the trapezoidal rule."""
     Kmat = np.array([[K + K12, -K12], [-K12, K + K12]])
-    u, v = np.array([u0, 0.0]), np.zeros(2)
+    return monolithic_masses(dts, Kmat, [u0, 0.0], velocities=True)
+
+
+def monolithic_masses(dts, Kmat, u_start, velocities=False):
+    """Unit masses joined by the stiffness matrix Kmat, in one piece, trapezoidal rule:
+    rows of the displacements (and then the velocities) at each window's end."""
+    n = len(Kmat)
+    u, v = np.array(u_start, float), np.zeros(n)
     a = -Kmat @ u
     out = []
     for dt in dts:
-        u_new = np.linalg.solve(Kmat + 4 / dt ** 2 * np.eye(2), 4 * u / dt ** 2 + 4 * v / dt + a)
+        u_new = np.linalg.solve(Kmat + 4 / dt ** 2 * np.eye(n), 4 * u / dt ** 2 + 4 * v / dt + a)
         v_new = 2 * (u_new - u) / dt - v
         a = 4 * (u_new - u) / dt ** 2 - 4 * v / dt - a
         u, v = u_new, v_new
-        out.append(np.concatenate([u, v]))
+        out.append(np.concatenate([u, v]) if velocities else u.copy())
     return np.array(out)
 
 

@@ -23,7 +23,7 @@ import pytest
 from broker.case import validate_case
 from protocol.schema import CaseError
 
-from .conftest import ROOT, cosim
+from .conftest import ROOT, cosim, monolithic_masses
 from .test_faults import _children
 
 STAR = ROOT / "cases" / "oscillator_star.toml"
@@ -102,16 +102,7 @@ def run(case: Path, out: Path, *sets: str) -> dict:
 def monolithic_star(dts, u0=1.0):
     """The three masses in one piece, trapezoidal rule (unit masses)."""
     Kmat = np.array([[K + 2 * K12, -K12, -K12], [-K12, K + K12, 0.0], [-K12, 0.0, K3 + K12]])
-    u, v = np.array([u0, 0.0, 0.0]), np.zeros(3)
-    a = -Kmat @ u
-    out = []
-    for dt in dts:
-        u_new = np.linalg.solve(Kmat + 4 / dt ** 2 * np.eye(3), 4 * u / dt ** 2 + 4 * v / dt + a)
-        v_new = 2 * (u_new - u) / dt - v
-        a = 4 * (u_new - u) / dt ** 2 - 4 * v / dt - a
-        u, v = u_new, v_new
-        out.append(u.copy())
-    return np.array(out)
+    return monolithic_masses(dts, Kmat, [u0, 0.0, 0.0])
 
 
 def test_a_star_of_three_processes_reaches_the_monolithic_solution(tmp_path):
@@ -225,3 +216,16 @@ def test_a_contract_that_does_not_hold_together_is_refused_naming_it(edit, words
     with pytest.raises(CaseError) as e:
         _check(raw)
     assert words in str(e.value), str(e.value)
+
+
+def test_the_star_as_the_participants_read_it():
+    from protocol.topology import LOADS, STATE, Topology
+    case = _check(star_raw())
+    topo = Topology.from_exchange(case["coupling"]["participants"], case["coupling"]["exchange"])
+    assert topo.hub == "mass1" and topo.leaves == ("left", "right")
+    assert topo.bodies_of("mass1") == ["m2", "m3"]
+    assert topo.bodies_of("left") == ["m2"] and topo.bodies_of("right") == ["m3"]
+    assert topo.peers("mass1") == ("left", "right") and topo.peers("right") == ("mass1",)
+    assert topo.writes("mass1") == LOADS and topo.writes("left") == STATE
+    alone = Topology.from_exchange(["fluid"], [])
+    assert alone.hub is None and alone.peers("fluid") == () and alone.writes("fluid") is None
