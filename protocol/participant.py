@@ -93,6 +93,21 @@ class Participant:
         self.t = 0.0
         self._window = 0
         self._iteration = 0
+        self.settings: CouplingSettings | None = None   # from join()
+        self.topology: Topology | None = None
+        # window bookkeeping, set by initialize()
+        self._fixed: float | None = None
+        self._window_dt: float | None = None
+        self._write_ckpt = self._read_ckpt = False
+        self.not_converged_windows = 0
+        self.initial_data: dict = {}
+        self._in: dict = {}
+        self._initial_out: dict = {}
+        self._initial_sent = True
+        self._link: Link | None = None
+        self._scheme = None
+        self._clock = time.perf_counter()
+        self._window_compute = self._window_wait = self._window_overlap = 0.0
 
     # ---------------------------------------------------------------- what a solver may ask
     @property

@@ -229,3 +229,32 @@ def test_the_star_as_the_participants_read_it():
     assert topo.writes("mass1") == LOADS and topo.writes("left") == STATE
     alone = Topology.from_exchange(["fluid"], [])
     assert alone.hub is None and alone.peers("fluid") == () and alone.writes("fluid") is None
+
+
+def test_the_meadow_case_is_what_its_benchmark_writes():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_meadow
+    assert (ROOT / "cases" / "meadow_2d_morison.toml").read_text() == bench_meadow.case_text()
+    case = validate_case(tomllib.loads(bench_meadow.case_text()), "meadow")
+    from protocol.topology import Topology
+    topo = Topology.from_exchange(case["coupling"]["participants"], case["coupling"]["exchange"])
+    assert topo.hub == "fluid" and topo.leaves == ("front", "middle", "back")
+    assert [len(topo.bodies_of(p)) for p in topo.leaves] == [13, 14, 14]
+    assert len(case["fluid"]["bodies"]) == 41
+    rigid = validate_case(tomllib.loads(bench_meadow.case_text("rigid")), "rigid")
+    assert rigid["back"]["bodies"]["blade40"]["youngs_modulus"] == pytest.approx(0.93e12)
+    empty = validate_case(tomllib.loads(bench_meadow.case_text("empty")), "empty")
+    assert empty["coupling"]["participants"] == ["fluid"] and not empty["fluid"]["bodies"]
+
+
+@pytest.mark.slow
+def test_the_meadow_runs_over_four_processes(tmp_path):
+    r = cosim("run", ROOT / "cases" / "meadow_2d_morison.toml", "--out", tmp_path / "run",
+              "--set", "run.end_time=0.02")
+    assert r.returncode == 0, r.stderr
+    with h5py.File(tmp_path / "run" / "results.h5", "r") as f:
+        assert sorted(f["coupling"].keys()) == ["back", "fluid", "front", "middle"]
+        assert f["coupling/fluid/window"].shape[0] == 10          # 0.02 s / 0.002 s
+        for name in ("blade00", "blade20", "blade40"):
+            assert np.isfinite(f[f"bodies/{name}/tip_position"][:]).all()
+            assert f[f"fluid/bodies/{name}/force"].shape[0] > 0
