@@ -13,7 +13,9 @@ for one blade per 0.12 m across (the paper's periodic width), so a = b / (0.05 x
 
 The numerical flume loses wave height along x by itself (docs/fluid.md: about 11 % a
 wavelength at this dp), so the meadow's damping is measured as K(x) = H_meadow(x) /
-H_empty(x), normalised at the leading edge x0 = 2.5 m, and set against the theory's
+H_empty(x), normalised at the leading edge x0 = 2.5 m, with H the incident wave's first
+harmonic (twice its amplitude, separated from the reflected wave at each gauge with its two
+neighbours; the crest-to-trough height is reported beside it), and set against the theory's
 K(x) = 1 / (1 + alpha (x - x0)) with alpha from the measured H(x0) (waves.
 vegetation_decay_coefficient). The flexible meadow is set against the same theory with the
 blade's effective length l_e (waves.effective_blade_length) as the stem height.
@@ -160,6 +162,12 @@ def run(variant: str, out: Path, end_time: float) -> dict:
     return {"variant": variant, "wall_s": time.perf_counter() - t0}
 
 
+def run_info(runs: Path) -> list[dict]:
+    """What run() recorded beside each run (wall time, load)."""
+    return [json.loads((runs / v / "bench.json").read_text())
+            for v in ("empty", "rigid", "flexible") if (runs / v / "bench.json").exists()]
+
+
 def heights(path: Path) -> dict[float, float]:
     """Mean crest-to-trough height per gauge over the whole periods after T_START."""
     with h5py.File(path, "r") as f:
@@ -174,6 +182,24 @@ def heights(path: Path) -> dict[float, float]:
                 hs.append(np.nanmax(eta[m]) - np.nanmin(eta[m]))
                 t0 += PERIOD
             out[x] = float(np.mean(hs))
+    return out
+
+
+def incident_heights(path: Path) -> dict[float, float]:
+    """Twice the incident first-harmonic amplitude at each inner gauge, separated from the
+    reflected wave with the gauge and its two neighbours (Mansard & Funke 1980, waves.
+    reflection_analysis): the beach's and the meadow's reflections make a partial standing
+    wave whose crest-to-trough pattern differs with and without the meadow."""
+    from fluid_node.waves import reflection_analysis
+    with h5py.File(path, "r") as f:
+        t = f["probes/time"][:]
+        m = t >= T_START
+        sig = {x: f[f"probes/gauge_{int(round(100 * x)):03d}"][:][m] for x in GAUGES}
+    out = {}
+    for i in range(1, len(GAUGES) - 1):
+        xs = GAUGES[i - 1:i + 2]
+        r = reflection_analysis(np.array([sig[x] for x in xs]), t[m], xs, DEPTH, PERIOD)[0]
+        out[GAUGES[i]] = 2.0 * float(r.incident_amplitude)
     return out
 
 
@@ -193,39 +219,57 @@ def blade_tips(path: Path) -> dict:
 
 
 def analyse(runs: Path) -> dict:
-    H = {v: heights(runs / v / "results.h5") for v in ("empty", "rigid", "flexible")
-         if (runs / v / "results.h5").exists()}
-    x = np.array(GAUGES)
-    inside = (x >= START - 1e-9) & (x <= END + 1e-9)
+    variants = [v for v in ("empty", "rigid", "flexible") if (runs / v / "results.h5").exists()]
+    H = {v: heights(runs / v / "results.h5") for v in variants}
+    HI = {v: incident_heights(runs / v / "results.h5") for v in variants}
     k = wavenumber(PERIOD, DEPTH)
     omega = 2 * math.pi / PERIOD
     a = WIDTH / (DX * SPACING)
-    result = {"gauges": GAUGES, "heights": {v: [H[v][g] for g in GAUGES] for v in H},
+    inner = list(HI[variants[0]]) if variants else []
+    result = {"gauges": GAUGES, "inner_gauges": inner,
+              "heights": {v: [H[v][g] for g in GAUGES] for v in H},
+              "incident_heights": {v: [HI[v][g] for g in inner] for v in HI},
               "frontal_area": a, "k": k}
     for v in ("rigid", "flexible"):
         if v not in H or "empty" not in H:
             continue
-        ratio = np.array([H[v][g] / H["empty"][g] for g in GAUGES])
-        i0 = GAUGES.index(START)
-        K = ratio / ratio[i0]
-        H0 = H[v][START]
-        hv = LENGTH
-        if v == "flexible":
-            uw = 0.5 * H0 * omega / math.sinh(k * DEPTH)     # linear theory, at the bed
-            I = WIDTH * THICKNESS ** 3 / 12.0
-            ca = 1000.0 * uw ** 2 * WIDTH * LENGTH ** 3 / (E_BLADE * I)
-            lam = LENGTH / (uw * PERIOD / (2 * math.pi))
-            hv = effective_blade_length(LENGTH, ca, lam)
-            result["luhar"] = {"U_w": uw, "cauchy": ca, "L": lam, "l_e": hv}
-        alpha = vegetation_decay_coefficient(H0, PERIOD, DEPTH, hv, CD, a)
-        dxs = x[inside] - START
-        # least squares of 1/K - 1 = alpha (x - x0) through the origin
-        alpha_fit = float(np.sum(dxs * (1 / K[inside] - 1)) / np.sum(dxs ** 2))
-        result[v] = {"K": K.tolist(), "H0": H0, "stem_height": hv, "alpha_theory": alpha,
-                     "alpha_measured": alpha_fit,
-                     "alpha_ratio": alpha_fit / alpha,
-                     "K_end_measured": float(K[GAUGES.index(END)]),
-                     "K_end_theory": 1 / (1 + alpha * (END - START))}
+        entry = {}
+        # primary: incident first harmonic (linear theory's H); secondary: crest to trough
+        for label, book, xs in (("incident", HI, inner), ("crest_trough", H, GAUGES)):
+            x = np.array(xs)
+            ratio = np.array([book[v][g] / book["empty"][g] for g in xs])
+            K = ratio / ratio[xs.index(START)]
+            H0 = book[v][START]
+            hv = LENGTH
+            if v == "flexible":
+                uw = 0.5 * H0 * omega / math.sinh(k * DEPTH)     # linear theory, at the bed
+                I = WIDTH * THICKNESS ** 3 / 12.0
+                ca = 1000.0 * uw ** 2 * WIDTH * LENGTH ** 3 / (E_BLADE * I)
+                lam = LENGTH / (uw * PERIOD / (2 * math.pi))
+                hv = effective_blade_length(LENGTH, ca, lam)
+                entry.setdefault("luhar", {})[label] = {"U_w": uw, "cauchy": ca, "L": lam,
+                                                        "l_e": hv}
+            alpha = vegetation_decay_coefficient(H0, PERIOD, DEPTH, hv, CD, a)
+            inside = (x > START + 1e-9) & (x <= END + 1e-9)
+            dxs = x[inside] - START
+            # least squares of 1/K - 1 = alpha (x - x0) through the origin
+            alpha_fit = float(np.sum(dxs * (1 / K[inside] - 1)) / np.sum(dxs ** 2))
+            entry[label] = {"K": K.tolist(), "H0": H0, "stem_height": hv,
+                            "alpha_theory": alpha, "alpha_measured": alpha_fit,
+                            "alpha_ratio": alpha_fit / alpha,
+                            "loss_end_measured": float(1 - K[xs.index(END)]),
+                            "loss_end_theory": 1 - 1 / (1 + alpha * (END - START))}
+        result[v] = entry
+    if "rigid" in result and "flexible" in result:
+        r, f = result["rigid"]["incident"], result["flexible"]["incident"]
+        result["flexible_over_rigid"] = f["alpha_measured"] / r["alpha_measured"]
+        # the rigid stem height whose theory gives the flexible meadow's measured ratio
+        from scipy.optimize import brentq
+        target = result["flexible_over_rigid"] * vegetation_decay_coefficient(
+            f["H0"], PERIOD, DEPTH, LENGTH, CD, a)
+        result["measured_effective_length"] = brentq(
+            lambda h: vegetation_decay_coefficient(f["H0"], PERIOD, DEPTH, h, CD, a) - target,
+            1e-4, LENGTH)
     if (runs / "flexible" / "results.h5").exists():
         result["flexible_tips"] = blade_tips(runs / "flexible" / "results.h5")
     return result
@@ -234,33 +278,47 @@ def analyse(runs: Path) -> dict:
 def write_report(result: dict, meta: dict) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "meadow.json").write_text(json.dumps({"meta": meta, **result}, indent=2))
-    lines = ["| x (m) | H empty (cm) | H rigid (cm) | H flexible (cm) | K rigid | K rigid, "
-             "theory | K flexible | K flexible, theory (l_e) |", "|---|---|---|---|---|---|---|---|"]
-    hs = result["heights"]
-    for j, g in enumerate(GAUGES):
-        row = [f"{g:.2f}"] + [f"{100 * hs[v][j]:.2f}" if v in hs else "-"
+    inner = result["inner_gauges"]
+    lines = ["| x (m) | H_I empty (cm) | H_I rigid (cm) | H_I flexible (cm) | K rigid | K rigid, "
+             "theory | K flexible | K flexible, theory (l_e) | H crest-trough empty / rigid / "
+             "flexible (cm) |", "|---|---|---|---|---|---|---|---|---|"]
+    hi, hs = result["incident_heights"], result["heights"]
+    for j, g in enumerate(inner):
+        row = [f"{g:.2f}"] + [f"{100 * hi[v][j]:.2f}" if v in hi else "-"
                               for v in ("empty", "rigid", "flexible")]
         for v in ("rigid", "flexible"):
             if v in result:
-                r = result[v]
-                th = 1 / (1 + r["alpha_theory"] * (g - START)) if g >= START else float("nan")
-                row += [f"{r['K'][j]:.3f}", "-" if math.isnan(th) or g > END else f"{th:.3f}"]
+                r = result[v]["incident"]
+                th = 1 / (1 + r["alpha_theory"] * (g - START))
+                row += [f"{r['K'][j]:.3f}", "-" if g < START or g > END else f"{th:.3f}"]
             else:
                 row += ["-", "-"]
+        gi = GAUGES.index(g)
+        row.append(" / ".join(f"{100 * hs[v][gi]:.2f}" for v in ("empty", "rigid", "flexible")
+                              if v in hs))
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
     for v in ("rigid", "flexible"):
-        if v in result:
-            r = result[v]
-            lines.append(f"- {v}: H0 = {100 * r['H0']:.2f} cm, stem height {r['stem_height']:.3f} m, "
-                         f"alpha theory {r['alpha_theory']:.4f} 1/m, measured "
-                         f"{r['alpha_measured']:.4f} 1/m (ratio {r['alpha_ratio']:.2f}); "
-                         f"K at the meadow's end {r['K_end_measured']:.3f} against "
-                         f"{r['K_end_theory']:.3f}")
-    if "luhar" in result:
-        lu = result["luhar"]
-        lines.append(f"- Luhar et al. (2017): U_w = {lu['U_w']:.3f} m/s, Ca = {lu['cauchy']:.1f}, "
-                     f"L = {lu['L']:.2f}, l_e = {lu['l_e']:.3f} m ({lu['l_e'] / LENGTH:.2f} l)")
+        for label in ("incident", "crest_trough"):
+            if v not in result:
+                continue
+            r = result[v][label]
+            lines.append(f"- {v}, {label.replace('_', '-')} heights: H0 = {100 * r['H0']:.2f} cm, "
+                         f"stem height {r['stem_height']:.3f} m; decay coefficient theory "
+                         f"{r['alpha_theory']:.4f} 1/m, measured {r['alpha_measured']:.4f} 1/m "
+                         f"(ratio {r['alpha_ratio']:.2f}); height lost over the meadow "
+                         f"{100 * r['loss_end_measured']:.1f} % against the theory's "
+                         f"{100 * r['loss_end_theory']:.1f} %")
+    if "flexible" in result:
+        lu = result["flexible"]["luhar"]["incident"]
+        lines.append(f"- Luhar et al. (2017) at the incident H0: U_w = {lu['U_w']:.3f} m/s, "
+                     f"Ca = {lu['cauchy']:.1f}, L = {lu['L']:.2f}, l_e = {lu['l_e']:.3f} m "
+                     f"({lu['l_e'] / LENGTH:.2f} l)")
+    if "flexible_over_rigid" in result:
+        lines.append(f"- flexible / rigid decay coefficient, measured: "
+                     f"{result['flexible_over_rigid']:.2f}; the rigid stem height that gives it: "
+                     f"{result['measured_effective_length']:.3f} m "
+                     f"({result['measured_effective_length'] / LENGTH:.2f} l)")
     if "flexible_tips" in result:
         ft = result["flexible_tips"]
         lines.append(f"- flexible blades: mean tip height {100 * ft['tip_z_mean']:.1f} cm, mean "
@@ -276,17 +334,19 @@ def plot(result: dict) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    x = np.array(GAUGES)
+    x = np.array(result["inner_gauges"])
     fig, ax = plt.subplots(figsize=(7, 4))
     xs = np.linspace(START, END, 50)
     for v, c in (("rigid", "C0"), ("flexible", "C1")):
         if v not in result:
             continue
-        r = result[v]
-        ax.plot(x, r["K"], "o", color=c, label=f"{v} meadow (SPH, / empty flume)")
+        r = result[v]["incident"]
+        ax.plot(x, r["K"], "s" if v == "rigid" else "o", color=c, mfc="none" if v == "rigid" else c,
+                label=f"{v} meadow (SPH incident H / empty flume's)")
         ax.plot(xs, 1 / (1 + r["alpha_theory"] * (xs - START)), "-", color=c,
-                label=f"theory, h_v = {r['stem_height']:.3f} m")
-    ax.axvspan(START, END, color="g", alpha=0.08, label="meadow")
+                label=f"Dalrymple et al. 1984, h_v = {r['stem_height']:.3f} m"
+                      + (" (Luhar et al. 2017's l_e)" if v == "flexible" else ""))
+    ax.axvspan(START, END, color="g", alpha=0.08, label="meadow (41 blades)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("H / H(x0), relative to the empty flume")
     ax.legend(fontsize=8)
@@ -311,13 +371,14 @@ def main() -> None:
             "t_start": T_START}
     if args.analyse is None:
         args.runs.mkdir(parents=True, exist_ok=True)
-        meta["runs"] = []
         for v in args.variants:
             load = os.getloadavg()[0]
             r = run(v, args.runs / v, args.end_time)
             r["load_1min_before"] = load
-            meta["runs"].append(r)
+            r["load_1min_after"] = os.getloadavg()[0]
+            (args.runs / v / "bench.json").write_text(json.dumps(r))
             print(json.dumps(r), flush=True)
+    meta["runs"] = run_info(args.analyse or args.runs)
     write_report(analyse(args.analyse or args.runs), meta)
 
 

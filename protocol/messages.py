@@ -3,8 +3,10 @@
 A message is a fixed little-endian header, three short strings (run id, sender, body), an
 optional JSON document (control messages) and zero or more named float64 arrays with their
 shapes (data messages), each array 8-byte aligned so the receiver can view it without a copy.
-A data message carries every body of the interface at once, its arrays named
-"<body>/<field>"; its body string is the body's name when there is one, "*" otherwise.
+A data message carries every body its receiver shares with its sender at once: one array
+per field ("force", "position", ...), the bodies' rows one after another in the order of
+the case's coupling.exchange (protocol.schemes.Link); its body string is the body's name
+when there is one, "*" otherwise.
 
     header  <4s H B B q i H I d d>  magic "CSIM", protocol version, type, flags,
                                     window index, iteration, array count, JSON length,

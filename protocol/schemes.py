@@ -66,7 +66,7 @@ class _Meanwhile(threading.Thread):
 
 class Link:
     """The data plane of one participant: one message per peer and exchange, each holding
-    that peer's bodies' arrays as '<body>/<field>'."""
+    one array per field with the rows of that peer's bodies one after another."""
 
     def __init__(self, transport: Transport, topology: Topology, me: str,
                  counts: dict[str, int]):
@@ -78,17 +78,29 @@ class Link:
         self.bodies = {p: (topology.bodies_of(p) if self.writes == LOADS
                            else topology.bodies_of(me)) for p in self.peers}
         self.counts = counts
+        # On the wire each field is one array: the rows of the peer's bodies one after
+        # another, in the exchange's order (per-body arrays cost about 15 us each to
+        # decode: 140 us per blade and window, as much as the beam itself).
+        self._rows = {p: self._offsets(bodies) for p, bodies in self.bodies.items()}
         fields = FIELDS.get(self.reads, {})
-        self._in_shapes = {p: {f"{b}/{f}": (counts[b], c) for b in bodies
-                               for f, c in fields.items()}
-                           for p, bodies in self.bodies.items()}
+        self._in_shapes = {p: {f: (self._rows[p][-1][2], c) for f, c in fields.items()}
+                           for p in self.bodies}
         self.last_dt = 0.0   # the dt of the last message received (a leaf's window size)
         self._early: dict[str, Message] = {}
 
+    def _offsets(self, bodies):
+        rows, start = [], 0
+        for b in bodies:
+            rows.append((b, start, start + self.counts[b]))
+            start += self.counts[b]
+        return rows
+
     def send(self, k, i, t, dt, data, flags=0, meta=None) -> None:
         run_id = self.transport.run_id
+        fields = FIELDS[self.writes]
         for peer, bodies in self.bodies.items():
-            arrays = {f"{b}/{f}": a for b in bodies for f, a in data[b].items()}
+            arrays = {f: data[bodies[0]][f] if len(bodies) == 1 else
+                      np.concatenate([data[b][f] for b in bodies]) for f in fields}
             body = bodies[0] if len(bodies) == 1 else "*"
             self.transport.send_data(peer, Message(
                 MSG_TYPE[self.writes], run_id, self.me, body, k, i, t, dt, flags, meta, arrays))
@@ -138,9 +150,10 @@ class Link:
             msg = self._next(MSG_TYPE[self.reads], k, i, waiting)
             waiting.discard(msg.sender)
             self.last_dt = msg.dt
-            for name, a in msg.arrays.items():
-                b, f = name.split("/", 1)
-                got.setdefault(b, {})[f] = a.copy()
+            for f, a in msg.arrays.items():
+                a = a.copy()   # out of the message's buffer; each body gets its rows
+                for b, start, stop in self._rows[msg.sender]:
+                    got.setdefault(b, {})[f] = a[start:stop]
         return got
 
     def receive_verdict(self, k, i) -> Verdict:

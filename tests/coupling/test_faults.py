@@ -175,7 +175,7 @@ class RogueFirst:
     def loads(self, window=0, force=None, shape=(1, 3)) -> Message:
         f = np.zeros(shape) if force is None else force
         return Message(MsgType.LOADS, self.run_id, "mass1", "mass2", window, 0, 0.0, 0.01, 0,
-                       None, {"mass2/force": f, "mass2/moment": np.zeros(shape)})
+                       None, {"force": f, "moment": np.zeros(shape)})
 
     def finish(self):
         _, err = self.structure.communicate(timeout=120)
@@ -197,10 +197,10 @@ class RogueFirst:
 
 @pytest.mark.parametrize("defect, words", [
     pytest.param("version", "protocol version 99 not supported", marks=pytest.mark.slow),
-    pytest.param("shape", "'mass2/force' has shape (2, 3), expected (1, 3)",
+    pytest.param("shape", "'force' has shape (2, 3), expected (1, 3)",
                  marks=pytest.mark.slow),
     ("window", "expected window 0"),
-    pytest.param("nan", "'mass2/force' holds a non-finite value at index (0, 1)",
+    pytest.param("nan", "'force' holds a non-finite value at index (0, 1)",
                  marks=pytest.mark.slow),
 ])
 def test_a_bad_message_is_rejected_with_what_was_wrong(tmp_path, defect, words):
