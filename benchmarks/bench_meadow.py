@@ -79,8 +79,14 @@ def blade_x(i: int) -> float:
     return round(START + DX * i, 4)
 
 
-def case_text(variant: str = "flexible", end_time: float = 20.0) -> str:
-    """The meadow case: variant "flexible" (the shipped case), "rigid" or "empty"."""
+# (x, z) of the velocity probes of --velocity: upstream, and inside the canopy mid-meadow
+VELOCITY_PROBES = [(2.4, 0.1), (3.5, 0.05), (3.5, 0.1), (3.5, 0.15), (3.5, 0.25)]
+
+
+def case_text(variant: str = "flexible", end_time: float = 20.0,
+              velocity: bool = False) -> str:
+    """The meadow case: variant "flexible" (the shipped case), "rigid" or "empty";
+    velocity: add VELOCITY_PROBES (the canopy-flow diagnosis, not in the shipped case)."""
     names = [] if variant == "empty" else blade_names()
     groups = {p: names[j * len(names) // 3:(j + 1) * len(names) // 3]
               for j, p in enumerate(PROCESSES)} if names else {}
@@ -133,6 +139,9 @@ redumax = 10.0
     for x in GAUGES:
         out += [f"[fluid.probes.gauge_{int(round(100 * x)):03d}]", 'kind = "elevation"',
                 f"point = [{x}]", ""]
+    for x, z in VELOCITY_PROBES if velocity else []:
+        out += [f"[fluid.probes.u_{int(round(100 * x)):03d}_{int(round(100 * z)):02d}]",
+                'kind = "velocity"', f"point = [{x}, {z}]", ""]
     for i, name in enumerate(names):
         out += [f"[fluid.bodies.{name}]", 'model = "morison"', f"width = {WIDTH}",
                 f"drag_coefficient = {CD}", "added_mass_coefficient = 1.0",
@@ -151,9 +160,9 @@ redumax = 10.0
     return "\n".join(out)
 
 
-def run(variant: str, out: Path, end_time: float) -> dict:
+def run(variant: str, out: Path, end_time: float, velocity: bool = False) -> dict:
     case = out.parent / f"meadow_{variant}.toml"
-    case.write_text(case_text(variant, end_time))
+    case.write_text(case_text(variant, end_time, velocity))
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "broker.cli", "run", str(case), "--out",
                            str(out), "--overwrite"], cwd=ROOT, capture_output=True, text=True)
@@ -272,7 +281,29 @@ def analyse(runs: Path) -> dict:
             1e-4, LENGTH)
     if (runs / "flexible" / "results.h5").exists():
         result["flexible_tips"] = blade_tips(runs / "flexible" / "results.h5")
+    speeds = {v: velocity_amplitudes(runs / v / "results.h5") for v in variants}
+    if any(speeds.values()):
+        result["velocity_amplitude"] = speeds
     return result
+
+
+def velocity_amplitudes(path: Path) -> dict[str, float]:
+    """Half the peak-to-peak horizontal velocity per period at each velocity probe, mean
+    over the whole periods after T_START - 2 s (m/s); empty when there are none."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        t = f["probes/time"][:]
+        for name in f["probes"]:
+            if not name.startswith("u_"):
+                continue
+            u = f[f"probes/{name}"][:, 0]
+            amps, t0 = [], T_START - PERIOD
+            while t0 + PERIOD <= t[-1] + 1e-9:
+                m = (t >= t0) & (t < t0 + PERIOD)
+                amps.append(0.5 * (np.nanmax(u[m]) - np.nanmin(u[m])))
+                t0 += PERIOD
+            out[name] = float(np.mean(amps))
+    return out
 
 
 def write_report(result: dict, meta: dict) -> None:
@@ -341,7 +372,8 @@ def plot(result: dict) -> None:
         if v not in result:
             continue
         r = result[v]["incident"]
-        ax.plot(x, r["K"], "s" if v == "rigid" else "o", color=c, mfc="none" if v == "rigid" else c,
+        rigid = v == "rigid"
+        ax.plot(x, r["K"], "s" if rigid else "o", color=c, mfc="none" if rigid else c,
                 label=f"{v} meadow (SPH incident H / empty flume's)")
         ax.plot(xs, 1 / (1 + r["alpha_theory"] * (xs - START)), "-", color=c,
                 label=f"Dalrymple et al. 1984, h_v = {r['stem_height']:.3f} m"
@@ -362,6 +394,8 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, default=Path("/tmp/meadow_runs"))
     ap.add_argument("--analyse", type=Path)
     ap.add_argument("--variants", nargs="*", default=["empty", "rigid", "flexible"])
+    ap.add_argument("--velocity", action="store_true",
+                    help="add velocity probes in the canopy (and print their amplitudes)")
     args = ap.parse_args()
     if args.write_case:
         CASE.write_text(case_text("flexible"))
@@ -373,7 +407,7 @@ def main() -> None:
         args.runs.mkdir(parents=True, exist_ok=True)
         for v in args.variants:
             load = os.getloadavg()[0]
-            r = run(v, args.runs / v, args.end_time)
+            r = run(v, args.runs / v, args.end_time, args.velocity)
             r["load_1min_before"] = load
             r["load_1min_after"] = os.getloadavg()[0]
             (args.runs / v / "bench.json").write_text(json.dumps(r))

@@ -102,7 +102,7 @@ class Broker:
         self.run_id = run_id
         self.out_dir = Path(out_dir)
         names = case["coupling"]["participants"]
-        self.topology = Topology.from_exchange(names, case["coupling"]["exchange"])
+        self.topology = Topology.from_exchange(names, case["coupling"].get("exchange") or [])
         # the participant whose windows are the run's (it proposes them): the hub, or the
         # one participant of a scene without bodies
         self.leader = self.topology.hub or names[0]

@@ -308,7 +308,7 @@ class Launcher:
             with open_results(path) as f:
                 from protocol.topology import Topology
                 c = self.case["coupling"]
-                first = Topology.from_exchange(c["participants"], c["exchange"]).hub or \
+                first = Topology.from_exchange(c["participants"], c.get("exchange") or []).hub or \
                     c["participants"][0]
                 return int(f[f"coupling/{first}/window"].shape[0])
         except Exception:  # noqa: BLE001

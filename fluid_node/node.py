@@ -160,6 +160,7 @@ class EnvelopeBody(CoupledBody):
         self.impulse = np.zeros((envelope.n_particles, 3))
         self.positions = None
         self._start_positions = None
+        self._ghosts = None     # mDBC ghost offsets of the window's start
 
     def start_window(self, state, solver) -> None:
         super().start_window(state, solver)

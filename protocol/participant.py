@@ -179,16 +179,19 @@ class Participant:
             raise KeyError(f"{self.name}: writes the fields {list(fields)}, not {field!r}")
         self._store(body, {field: values}, partial=True)
 
+    def _check_shapes(self, body: str, arrays: dict, nodes: int) -> None:
+        for k, v in arrays.items():
+            want = (nodes, _FIELDS[self.writes][k])
+            if v.shape != want:
+                raise ValueError(f"{self.name}: {k} of body {body!r} has shape {v.shape}, "
+                                 f"expected {want}")
+
     def _store(self, body: str, arrays: dict, partial: bool = False) -> None:
         if self._initialized:
             self._check_body(body)
         arrays = {k: np.ascontiguousarray(v, dtype=float) for k, v in arrays.items()}
         if self._initialized:
-            for k, v in arrays.items():
-                want = (self.bodies[body], _FIELDS[self.writes][k])
-                if v.shape != want:
-                    raise ValueError(f"{self.name}: {k} of body {body!r} has shape {v.shape}, "
-                                     f"expected {want}")
+            self._check_shapes(body, arrays, self.bodies[body])
         for k, v in arrays.items():
             if not math.isfinite(v.sum()) and not np.isfinite(v).all():
                 raise CouplingError(f"{self.name}: non-finite {k} written for body {body!r} at "
@@ -230,31 +233,39 @@ class Participant:
         if self.writes == STATE and any(n is None for n in bodies.values()):
             raise CouplingError(f"{self.name}: a participant that writes states must give every "
                                 f"body's node count")
-        self.bodies = {b: None if n is None else int(n) for b, n in bodies.items()}
-        for b in self.bodies:
+        declared = {b: None if n is None else int(n) for b, n in bodies.items()}
+        for b in declared:
             check_name(b, "body name")
         expected = set(self.topology.bodies_of(self.name))
-        if set(self.bodies) != expected:
+        if set(declared) != expected:
             raise CouplingError(
                 f"{self.name}: interfaces do not match: initialize() declares bodies "
-                f"{sorted(self.bodies)} but the case's coupling.exchange gives it "
+                f"{sorted(declared)} but the case's coupling.exchange gives it "
                 f"{sorted(expected)}" if expected else
-                f"{self.name}: couples bodies {sorted(self.bodies)} but the case has no "
+                f"{self.name}: couples bodies {sorted(declared)} but the case has no "
                 f"participant to exchange them with")
-        missing = [b for b in self.bodies if b not in self._out]
+        missing = [b for b in declared if b not in self._out]
         if missing and self.writes == STATE:
             raise CouplingError(f"{self.name}: write() the initial state of bodies {missing} "
                                 f"before initialize()")
-        self._outputs = {k: tuple(int(x) for x in v) for k, v in (outputs or {}).items()}
-        agreed = self.transport.declare_interface(self.bodies, self._outputs)
-        self.bodies = {b: int(agreed[b]) if n is None else n for b, n in self.bodies.items()}
-        self._initialized = True
-        initial, self._out = self._out, {}
-        for b, arrays in initial.items():
-            self._store(b, arrays)
-        self._initial_out, self._out = self._out, {}
+        unknown = sorted(set(self._out) - set(declared))
+        if unknown:
+            raise CouplingError(f"{self.name}: initial data written for bodies {unknown} that "
+                                f"initialize() does not declare ({sorted(declared)})")
+        # everything whose node count is known is checked before the run starts
+        for b, arrays in self._out.items():
+            if declared[b] is not None:
+                self._check_shapes(b, arrays, declared[b])
         if self.writes == STATE:
-            self._check_complete(self._initial_out, "initial ")
+            self._check_complete(self._out, "initial ", declared)
+        self._outputs = {k: tuple(int(x) for x in v) for k, v in (outputs or {}).items()}
+        agreed = self.transport.declare_interface(declared, self._outputs)
+        self.bodies = {b: int(agreed[b]) if n is None else n for b, n in declared.items()}
+        self._initialized = True
+        for b, arrays in self._out.items():   # a count the state writer gave: now known
+            if declared[b] is None:
+                self._check_shapes(b, arrays, self.bodies[b])
+        self._initial_out, self._out = self._out, {}
         s = self.settings
         self._fixed = s.window if s.window > 0 else None
         self._window_dt = None
@@ -310,9 +321,9 @@ class Participant:
         self._link.send(-1, 0, 0.0, 0.0, self._initial_out)
         self._initial_sent = True
 
-    def _check_complete(self, out, what="") -> None:
+    def _check_complete(self, out, what="", bodies=None) -> None:
         fields = _FIELDS[self.writes]
-        for b in self.bodies:
+        for b in bodies if bodies is not None else self.bodies:
             lacking = [f for f in fields if f not in out.get(b, {})]
             if lacking and b in out:
                 raise CouplingError(f"{self.name}: no {what}{', '.join(lacking)} written for "

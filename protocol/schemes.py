@@ -96,14 +96,24 @@ class Link:
         return rows
 
     def send(self, k, i, t, dt, data, flags=0, meta=None) -> None:
+        """One message to every peer; the initial one (k = -1) names its bodies in order,
+        so that the receiver can check it splits the rows as the sender stacked them."""
         run_id = self.transport.run_id
         fields = FIELDS[self.writes]
         for peer, bodies in self.bodies.items():
             arrays = {f: data[bodies[0]][f] if len(bodies) == 1 else
                       np.concatenate([data[b][f] for b in bodies]) for f in fields}
             body = bodies[0] if len(bodies) == 1 else "*"
+            m = {**(meta or {}), "bodies": bodies} if k == -1 else meta
             self.transport.send_data(peer, Message(
-                MSG_TYPE[self.writes], run_id, self.me, body, k, i, t, dt, flags, meta, arrays))
+                MSG_TYPE[self.writes], run_id, self.me, body, k, i, t, dt, flags, m, arrays))
+
+    def _layout(self, peer) -> str:
+        rows = self._rows.get(peer, [])
+        if len(rows) < 2:
+            return ""
+        shown = ", ".join(f"{b} {start}-{stop - 1}" for b, start, stop in rows[:12])
+        return f" (its rows: {shown}{', ...' if len(rows) > 12 else ''})"
 
     def send_verdict(self, k, i, verdict: Verdict) -> None:
         flags = (FLAG_CONVERGED if verdict.converged else FLAG_ITERATE) | \
@@ -131,9 +141,18 @@ class Link:
                 if msg.sender not in waiting:
                     raise ProtocolError(f"{msg.describe()}: expected it from "
                                         f"{' or '.join(map(repr, sorted(waiting)))}")
-                return expect(msg, run_id=self.transport.run_id, types=types, window=k,
-                              iteration=i, shapes=None if types == MsgType.VERDICT
-                              else self._in_shapes[msg.sender])
+                try:
+                    msg = expect(msg, run_id=self.transport.run_id, types=types, window=k,
+                                 iteration=i, shapes=None if types == MsgType.VERDICT
+                                 else self._in_shapes[msg.sender])
+                except ProtocolError as e:
+                    raise ProtocolError(f"{e}{self._layout(msg.sender)}") from None
+                expected = self.bodies[msg.sender]
+                if k == -1 and (msg.meta or {}).get("bodies") != expected:
+                    raise ProtocolError(f"{msg.describe()}: its bodies come in the order "
+                                        f"{(msg.meta or {}).get('bodies')}, this participant "
+                                        f"expects {expected} (coupling.exchange differs?)")
+                return msg
             except ProtocolError as e:
                 raise self.transport.reject(str(e)) from None
 
@@ -172,15 +191,17 @@ class SerialExplicit:
         self.link, self.settings = link, settings
 
     def hub_advance(self, k, i, t, dt, out, meanwhile=None):
-        """Send the loads, receive every leaf's state. Returns (states, verdict, overlap_s)."""
+        """Send the loads, receive every leaf's state, judge the window (the leaves hear
+        the verdict while the hub's own work may still run). Returns ((states, verdict),
+        overlap_s)."""
         self.link.send(k, i, t, dt, out)
         worker = _Meanwhile(meanwhile) if meanwhile is not None else None
         try:
-            states = self.link.receive(k, i)
+            judged = self.judge(k, i, t, self.link.receive(k, i))
         finally:
             if worker is not None:
                 worker.join()
-        return self.judge(k, i, t, states), worker.seconds if worker is not None else 0.0
+        return judged, worker.seconds if worker is not None else 0.0
 
     def judge(self, k, i, t, states):
         return states, Verdict()

@@ -258,3 +258,18 @@ def test_the_meadow_runs_over_four_processes(tmp_path):
         for name in ("blade00", "blade20", "blade40"):
             assert np.isfinite(f[f"bodies/{name}/tip_position"][:]).all()
             assert f[f"fluid/bodies/{name}/force"].shape[0] > 0
+
+
+def test_a_wrong_initial_state_is_refused_before_the_run_starts(tmp_path):
+    # Participant.initialize checks the initial data before it declares the interface, so
+    # the broker never says START and no window is recorded.
+    from .conftest import OSCILLATOR
+    r = cosim("run", OSCILLATOR, "--out", tmp_path / "run", "--set",
+              "mass2.backend=python:tests.coupling.bad_backends.shapes:WrongState")
+    assert r.returncode == 1
+    last = r.stderr.strip().splitlines()[-1]
+    assert "position of body 'mass2' has shape (3, 3), expected (1, 3)" in last, last
+    assert "Traceback" not in r.stderr
+    with h5py.File(tmp_path / "run" / "results.h5", "r") as f:
+        path = "coupling/mass1/window"
+        assert (f[path].shape[0] if path in f else 0) == 0

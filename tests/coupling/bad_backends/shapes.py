@@ -38,3 +38,18 @@ class BadSchema(OneArgument):
 
 
 not_a_class = 42
+
+
+class WrongState(StructureBackend):     # says one node, gives three
+    def __init__(self, bodies, gravity):
+        self.names = list(bodies)
+
+    def node_counts(self):
+        return {b: 1 for b in self.names}
+
+    def state(self) -> dict[str, BodyState]:
+        import numpy as np
+        return {b: BodyState.at_rest(np.zeros((3, 3))) for b in self.names}
+
+    def advance(self, t, dt, loads):
+        pass
