@@ -197,4 +197,6 @@ def describe(spec: Table | TableMap, where: str = "") -> list[str]:
         unit = f" [{fld.unit}]" if fld.unit else ""
         choices = f" one of {list(fld.choices)}" if fld.choices else ""
         lines.append(f"{path}: {_type_name(fld.kind)}{unit}{choices}, {default}. {fld.doc}".rstrip())
+        if fld.kind is list and isinstance(fld.item, Table):   # [[path]] tables, each:
+            lines.extend(describe(fld.item, f"{path}[]"))
     return lines

@@ -41,7 +41,7 @@ def test_keys_documents_every_table():
     proc = cosim("keys")
     assert proc.returncode == 0, proc.stderr
     for key in ("run.end_time", "coupling.scheme", "network.port", "output.flush_interval",
-                "<participant>.partner"):
+                "<participant>.partner", "coupling.exchange[].data", "<participant>.boxes[].kind"):
         assert key in proc.stdout
 
 
