@@ -63,7 +63,7 @@ def participant_main(role: str, nodes: int, run_id: str, endpoint: str, out: str
     p.initialize(bodies={body: nodes})
     times = []
     while p.is_coupling_ongoing():
-        dt = p.window_size()
+        dt = p.max_window_size()
         p.read(body)
         p.write(body, loads if role == "first" else state)
         t0 = time.perf_counter()

@@ -352,11 +352,6 @@ class Participant:
         remaining = self.settings.end_time - self.t
         return min(self._fixed, remaining) if self._fixed else remaining
 
-    def window_size(self) -> float:
-        """The current window's size where it is set (a leaf, a repeated window); for the
-        hub on a new window the largest it may propose."""
-        return self.max_window_size()
-
     def read(self, body: str, field: str | None = None):
         """The other side's data for `body` in this window (loads or state), or one field."""
         return self._read(self._in, body, field)
