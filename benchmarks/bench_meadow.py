@@ -184,14 +184,18 @@ def heights(path: Path) -> dict[float, float]:
         out = {}
         for x in GAUGES:
             eta = f[f"probes/gauge_{int(round(100 * x)):03d}"][:]
-            hs = []
-            t0 = T_START
-            while t0 + PERIOD <= t[-1] + 1e-9:
-                m = (t >= t0) & (t < t0 + PERIOD)
-                hs.append(np.nanmax(eta[m]) - np.nanmin(eta[m]))
-                t0 += PERIOD
-            out[x] = float(np.mean(hs))
+            out[x] = mean_range(t, eta, T_START)
     return out
+
+
+def mean_range(t, signal, start: float) -> float:
+    """Peak-to-peak of `signal` in each whole period from `start`, averaged."""
+    ranges, t0 = [], start
+    while t0 + PERIOD <= t[-1] + 1e-9:
+        m = (t >= t0) & (t < t0 + PERIOD)
+        ranges.append(np.nanmax(signal[m]) - np.nanmin(signal[m]))
+        t0 += PERIOD
+    return float(np.mean(ranges))
 
 
 def incident_heights(path: Path) -> dict[float, float]:
@@ -296,13 +300,7 @@ def velocity_amplitudes(path: Path) -> dict[str, float]:
         for name in f["probes"]:
             if not name.startswith("u_"):
                 continue
-            u = f[f"probes/{name}"][:, 0]
-            amps, t0 = [], T_START - PERIOD
-            while t0 + PERIOD <= t[-1] + 1e-9:
-                m = (t >= t0) & (t < t0 + PERIOD)
-                amps.append(0.5 * (np.nanmax(u[m]) - np.nanmin(u[m])))
-                t0 += PERIOD
-            out[name] = float(np.mean(amps))
+            out[name] = 0.5 * mean_range(t, f[f"probes/{name}"][:, 0], T_START - PERIOD)
     return out
 
 

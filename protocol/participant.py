@@ -39,8 +39,8 @@ from .messages import RAGGED, MAX_RAGGED_BYTES
 from .schemes import SCHEMES, Link, Verdict
 from .session import Credentials, check_name
 from .topology import LOADS, STATE, Topology
-from .transport import (BROKER_SILENCE_S, HEARTBEAT_S, CouplingAborted,  # noqa: F401
-                        CouplingError, JoinRefused, Transport, warn)
+# the exception types solvers and the runner catch, from where they meet the API
+from .transport import CouplingAborted, CouplingError, JoinRefused, Transport  # noqa: F401
 
 _FIELDS = {LOADS: LOAD_FIELDS, STATE: STATE_FIELDS}
 _TYPES = {LOADS: NodalLoads, STATE: BodyState}

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import tomllib
 
-import numpy as np
 import pytest
 
 from broker.results import open_results, read_status
