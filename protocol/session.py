@@ -115,20 +115,20 @@ class Credentials:
         return f"{self.user}:{self.password}"
 
     def dictionary_file(self) -> str:
-        """A file holding this user for Zenoh to check accepted links against: created once
-        per process, mode 0600 in a private 0700 folder, removed when the process exits."""
-        path = _DICTIONARIES.get(self)
-        if path is None:
-            import atexit
-            import shutil
-            import tempfile
-            folder = tempfile.mkdtemp(prefix="cosim-auth-")   # mode 0700
-            path = os.path.join(folder, "users")
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "w") as f:
-                f.write(f"{self.user}:{self.password}\n")
-            atexit.register(shutil.rmtree, folder, True)
-            _DICTIONARIES[self] = path
+        """A new file holding this user for Zenoh to check accepted links against: mode 0600
+        in a private 0700 folder. Zenoh reads it once, when the session opens, so
+        `open_session` removes it straight after; removal at exit covers a config that is
+        never opened (a process killed between the two leaves it: nothing else can)."""
+        import atexit
+        import shutil
+        import tempfile
+        folder = tempfile.mkdtemp(prefix="cosim-auth-")   # mode 0700
+        path = os.path.join(folder, "users")
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{self.user}:{self.password}\n")
+        atexit.register(shutil.rmtree, folder, True)
+        _DICTIONARIES.add(path)
         return path
 
     def apply(self, conf: zenoh.Config, key_space: str | None = None) -> None:
@@ -151,7 +151,22 @@ class Credentials:
                               "subjects": ["run-user"]}]}))
 
 
-_DICTIONARIES: dict[Credentials, str] = {}
+# The dictionary files this process wrote (only these are ever removed).
+_DICTIONARIES: set[str] = set()
+
+
+def discard_dictionary(conf: zenoh.Config) -> None:
+    """Remove the credentials file `conf` names, once Zenoh has read it (it reads it when the
+    session opens and never again), so no password stays on disk after a run, not even
+    one whose processes were killed."""
+    import shutil
+    try:
+        path = json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file") or "null")
+    except (zenoh.ZError, ValueError):
+        return
+    if path in _DICTIONARIES:
+        _DICTIONARIES.discard(path)
+        shutil.rmtree(os.path.dirname(path), ignore_errors=True)
 # Every message kind Zenoh 1.10's access control knows.
 ACL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
@@ -290,3 +305,5 @@ def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:
         first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
         raise ConnectionError(f"{who}cannot open the Zenoh session: {first.split(' at ')[0]}") \
             from None
+    finally:
+        discard_dictionary(conf)   # read by now: no password left on disk

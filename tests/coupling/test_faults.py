@@ -122,6 +122,24 @@ def test_kill_9_stops_everyone_and_leaves_a_readable_file(tmp_path, victim):
             assert status.startswith("failed: the broker") and "SIGKILL" in status, status
         else:
             assert status.startswith("failed:") and victim in status, status
+        run_id = f.attrs["run_id"]
+    # The killed process had no chance to clean up, yet none of the run's password files is
+    # left: each process removes its own as soon as its Zenoh session has read it.
+    assert not _password_files_of(run_id), _password_files_of(run_id)
+
+
+def _password_files_of(run_id: str) -> list[str]:
+    """The Zenoh user dictionaries (protocol.session.Credentials) still on disk for a run."""
+    import glob
+    import tempfile
+    left = []
+    for path in glob.glob(os.path.join(tempfile.gettempdir(), "cosim-auth-*", "users")):
+        try:
+            if Path(path).read_text().startswith(f"cosim-{run_id}"[:64] + ":"):
+                left.append(path)
+        except OSError:   # another run's, removed meanwhile
+            pass
+    return left
 
 
 @pytest.mark.slow
