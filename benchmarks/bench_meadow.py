@@ -44,8 +44,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from fluid_node.waves import (effective_blade_length, vegetation_decay_coefficient,  # noqa: E402
-                              wavenumber)
+from fluid_node.waves import (canopy_flow, effective_blade_length,  # noqa: E402
+                              vegetation_decay_coefficient, wavenumber)
 
 CASE = ROOT / "cases" / "meadow_2d_morison.toml"
 RESULTS = ROOT / "benchmarks" / "results"
@@ -81,8 +81,10 @@ def blade_x(i: int) -> float:
     return round(START + DX * i, 4)
 
 
-# (x, z) of the velocity probes of --velocity: upstream, and inside the canopy mid-meadow
-VELOCITY_PROBES = [(2.4, 0.1), (3.5, 0.05), (3.5, 0.1), (3.5, 0.15), (3.5, 0.25)]
+# (x, z) of the velocity probes of --velocity: upstream, inside the canopy mid-meadow (at a
+# blade, x = 3.5, and half-way to the next, 3.525) and at the meadow's quarter points
+VELOCITY_PROBES = [(2.4, 0.1), (3.5, 0.05), (3.5, 0.1), (3.5, 0.15), (3.5, 0.25),
+                   (3.525, 0.1), (3.0, 0.1), (4.0, 0.1)]
 
 
 #: (coefh, viscosity) of the fluid: the flume's (the shipped case), or the wave cell's
@@ -243,6 +245,99 @@ def blade_tips(path: Path) -> dict:
             "sway_front": sway[0], "sway_back": sway[-1]}
 
 
+def _first_harmonic(t, y, t0: float, t1: float) -> complex:
+    """Z with y ~ Re(Z e^{i w t}) + mean over t0 <= t < t1 (least squares)."""
+    w = 2 * math.pi / PERIOD
+    m = (t >= t0) & (t < t1)
+    A = np.c_[np.cos(w * t[m]), np.sin(w * t[m]), np.ones(m.sum())]
+    c, s, _ = np.linalg.lstsq(A, y[m], rcond=None)[0]
+    return complex(c, -s)
+
+
+def morison_first_harmonic(H: float, flow=None) -> complex:
+    """The first harmonic of one rigid blade's Fx (N) from the Morison formula the fluid
+    node applies (drag of C_D, added mass rho pi b^2 / 4 of the fluid's acceleration), with
+    linear theory's velocity U(z) for a wave of height H, relative to the phase of U at the
+    bed (the local wave's crest): flow None takes U as it is (Dalrymple et al.'s assumption),
+    "canopy" the velocity among the stems that the canopy momentum balance
+    (waves.canopy_flow) gives for it."""
+    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    z = np.linspace(0.0, LENGTH, 81)
+    U = 0.5 * H * w * np.cosh(k * z) / math.sinh(k * DEPTH)
+    tt = np.linspace(0.0, PERIOD, 720, endpoint=False)
+    if flow == "canopy":
+        added = math.pi * WIDTH ** 2 / 4 / (DX * SPACING)
+        cf = canopy_flow(U[1:], PERIOD, CD, WIDTH / (DX * SPACING), added)
+        u1 = np.r_[0.0, cf.amplitude_ratio * U[1:]] * np.exp(1j * np.r_[0.0, cf.phase_lead])
+    else:
+        u1 = U.astype(complex)
+    # the in-canopy flow's first harmonic only (its higher harmonics are a few per cent)
+    u = (u1[None] * np.exp(1j * w * tt)[:, None]).real
+    dudt = (1j * w * u1[None] * np.exp(1j * w * tt)[:, None]).real
+    f = np.trapezoid(0.5 * 1000.0 * CD * WIDTH * np.abs(u) * u
+                     + 1000.0 * math.pi * WIDTH ** 2 / 4 * dudt, z, axis=1)
+    return complex(2 * np.mean(f * np.cos(w * tt)), -2 * np.mean(f * np.sin(w * tt)))
+
+
+def force_budget(path: Path, incident: dict[float, float]) -> dict:
+    """Each rigid blade's measured first-harmonic Fx over T_START to the last whole period,
+    split into the part in phase with the local wave (the drag's, which does the work that
+    damps the wave) and the part in quadrature (the added mass's), against the Morison
+    force of linear theory's velocity (the flow Dalrymple et al. assume) and of the
+    velocity the canopy momentum balance gives among the stems. The local wave's phase: the
+    nearest gauge's first harmonic carried to the blade at the wave's speed (the reflected
+    wave is 1-5 % of it)."""
+    k = wavenumber(PERIOD, DEPTH)
+    xs = np.array(sorted(incident))
+    hs = np.array([incident[x] for x in xs])
+    rows = []
+    with h5py.File(path, "r") as f:
+        tp = f["probes/time"][:]
+        n = int((tp[-1] + 1e-9 - T_START) // PERIOD)
+        t0, t1 = T_START, T_START + n * PERIOD
+        for i, name in enumerate(blade_names()):
+            x = blade_x(i)
+            g = min(GAUGES, key=lambda q: abs(q - x))
+            eta = f[f"probes/gauge_{int(round(100 * g)):03d}"][:]
+            crest = _first_harmonic(tp, eta, t0, t1) * np.exp(-1j * k * (x - g))
+            fx = _first_harmonic(f[f"bodies/{name}/time"][:],
+                                 f[f"bodies/{name}/force"][:, 0], t0, t1)
+            rel = fx * np.conj(crest) / abs(crest)
+            H = float(np.interp(x, xs, hs))
+            free, canopy = morison_first_harmonic(H), morison_first_harmonic(H, "canopy")
+            rows.append((x, H, rel.real, rel.imag, free.real, free.imag, canopy.real,
+                         canopy.imag))
+    r = np.array(rows)
+    return {"x": r[:, 0].tolist(), "H_local": r[:, 1].tolist(),
+            "in_phase": r[:, 2].tolist(), "quadrature": r[:, 3].tolist(),
+            "in_phase_over_free": float(np.median(r[:, 2] / r[:, 4])),
+            "quadrature_over_free": float(np.median(r[:, 3] / r[:, 5])),
+            "canopy_in_phase_over_free": float(np.median(r[:, 6] / r[:, 4])),
+            "canopy_quadrature_over_free": float(np.median(r[:, 7] / r[:, 5])),
+            "in_phase_over_free_spread": [float(np.percentile(r[:, 2] / r[:, 4], q))
+                                          for q in (10, 90)]}
+
+
+def canopy_prediction(H0: float) -> dict:
+    """What the canopy momentum balance predicts for the rigid meadow at incident height
+    H0: the flow among the stems against linear theory's (amplitude and lead at a few
+    heights) and the share of Dalrymple et al.'s dissipation the drag does, depth-weighted
+    (the drag's power |U|^3 at each height)."""
+    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    z = np.linspace(0.0, LENGTH, 41)[1:]
+    U = 0.5 * H0 * w * np.cosh(k * z) / math.sinh(k * DEPTH)
+    cf = canopy_flow(U, PERIOD, CD, WIDTH / (DX * SPACING),
+                     math.pi * WIDTH ** 2 / 4 / (DX * SPACING))
+    share = float(np.trapezoid(cf.dissipation_ratio * U ** 3, z) / np.trapezoid(U ** 3, z))
+    pick = [int(np.argmin(abs(z - q))) for q in (0.05, 0.10, 0.15, 0.20)]
+    return {"H0": H0, "z": [float(z[j]) for j in pick],
+            "amplitude_ratio": [float(cf.amplitude_ratio[j]) for j in pick],
+            "phase_lead": [float(cf.phase_lead[j]) for j in pick],
+            "dissipation_share": share,
+            "canopy_drag_length": 2 / (CD * WIDTH / (DX * SPACING)),
+            "excursion_at_mid_canopy": float(U[len(U) // 2] / w)}
+
+
 def analyse(runs: Path) -> dict:
     variants = [v for v in ("empty", "rigid", "flexible") if (runs / v / "results.h5").exists()]
     H = {v: heights(runs / v / "results.h5") for v in variants}
@@ -295,6 +390,9 @@ def analyse(runs: Path) -> dict:
         result["measured_effective_length"] = brentq(
             lambda h: vegetation_decay_coefficient(f["H0"], PERIOD, DEPTH, h, CD, a) - target,
             1e-4, LENGTH)
+    if "rigid" in result:
+        result["rigid_force_budget"] = force_budget(runs / "rigid" / "results.h5", HI["rigid"])
+        result["canopy_balance"] = canopy_prediction(result["rigid"]["incident"]["H0"])
     if (runs / "flexible" / "results.h5").exists():
         result["flexible_tips"] = blade_tips(runs / "flexible" / "results.h5")
     speeds = {v: velocity_amplitudes(runs / v / "results.h5") for v in variants}
@@ -367,6 +465,25 @@ def write_report(result: dict, meta: dict, scheme: str = "flume") -> None:
         lines.append(f"- flexible blades: mean tip height {100 * ft['tip_z_mean']:.1f} cm, mean "
                      f"sway {100 * ft['sway_mean']:.1f} cm (front {100 * ft['sway_front']:.1f}, "
                      f"back {100 * ft['sway_back']:.1f})")
+    if "rigid_force_budget" in result:
+        b, c = result["rigid_force_budget"], result["canopy_balance"]
+        lo, hi_ = b["in_phase_over_free_spread"]
+        lines += ["", "Rigid meadow, the force on each blade (first harmonic of Fx, median of "
+                  "the 41 blades) against the Morison force of linear theory's velocity for "
+                  "the local incident height:",
+                  f"- in phase with the local wave (the drag: the work that damps the wave): "
+                  f"{b['in_phase_over_free']:.3f} (10-90 %: {lo:.3f}-{hi_:.3f}); the canopy "
+                  f"momentum balance (Lowe et al. 2005; waves.canopy_flow) predicts "
+                  f"{b['canopy_in_phase_over_free']:.3f}",
+                  f"- in quadrature (the added mass): {b['quadrature_over_free']:.3f}; "
+                  f"predicted {b['canopy_quadrature_over_free']:.3f}",
+                  f"- the canopy balance at H0 = {100 * c['H0']:.2f} cm: drag length L_s = "
+                  f"{c['canopy_drag_length']:.3f} m, orbital excursion at mid-canopy "
+                  f"{c['excursion_at_mid_canopy']:.3f} m; in-canopy u amplitude / linear "
+                  f"theory's at z = " + ", ".join(f"{z:.2f}" for z in c["z"]) + " m: "
+                  + ", ".join(f"{a:.3f}" for a in c["amplitude_ratio"])
+                  + f"; so the drag dissipates {c['dissipation_share']:.3f} of what "
+                  f"Dalrymple et al.'s undisturbed velocity gives"]
     lines.append(f"- runs: {json.dumps(meta.get('runs', []))}")
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -426,6 +543,13 @@ def main() -> None:
             r["load_1min_after"] = os.getloadavg()[0]
             (args.runs / v / "bench.json").write_text(json.dumps(r))
             print(json.dumps(r), flush=True)
+    if args.analyse is not None:
+        # an analysis of earlier runs keeps their date beside its own
+        stem = "meadow" if args.scheme == "flume" else f"meadow_{args.scheme}"
+        old = RESULTS / f"{stem}.json"
+        meta["analysed"] = meta["date"]
+        if old.exists():
+            meta["date"] = json.loads(old.read_text()).get("meta", {}).get("date", meta["date"])
     meta["runs"] = run_info(args.analyse or args.runs)
     meta["scheme"] = args.scheme
     write_report(analyse(args.analyse or args.runs), meta, args.scheme)

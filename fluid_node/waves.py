@@ -11,6 +11,8 @@ the SPH scenes whose bed lies at z = 0; the still-water level is z = d.
 - :class:`StokesWave`: second-order Stokes elevation and orbital velocities at a point.
 - :func:`reflection_analysis`: incident/reflected separation from two (Goda & Suzuki 1976) or
   three or more (Mansard & Funke 1980) wave gauges.
+- :func:`vegetation_decay_coefficient`, :func:`effective_blade_length`, :func:`canopy_flow`:
+  waves over rigid and flexible vegetation, and the flow among its stems.
 
 Reference numbers (physics.md): d = 0.3 m, T = 2 s, H = 0.078 m gives kd = 0.5786,
 L = 3.258 m, m1 = 0.5772, S0 = 0.1351 m, A2 = 7.55 mm, Ursell 30.7 (> 8 pi^2/3: warned).
@@ -533,3 +535,64 @@ def effective_blade_length(length, cauchy, excursion_ratio) -> float:
     lam = _positive("excursion_ratio", excursion_ratio)
     return l * (1.0 - (1.0 - 0.9 * lam ** (-1.0 / 3.0))
                 / (1.0 + ca ** -1.5 * (8.0 + lam ** 1.5)))
+
+
+@dataclass(frozen=True)
+class CanopyFlow:
+    """The oscillatory flow among the stems of a canopy (:func:`canopy_flow`), per free-stream
+    amplitude U0: ``amplitude_ratio`` |u1| / U0 of the in-canopy first harmonic, ``phase_lead``
+    [rad] of u1 over the free stream (negative: u lags), ``dissipation_ratio`` the drag's mean
+    power <|u|^3> / <|U0 cos wt|^3>, the share of the theory's (Dalrymple et al.'s undisturbed
+    velocity) that the canopy actually dissipates."""
+    amplitude_ratio: np.ndarray
+    phase_lead: np.ndarray
+    dissipation_ratio: np.ndarray
+
+
+def canopy_flow(amplitude, period, drag_coefficient, frontal_area,
+                added_mass_fraction: float = 0.0, periods: int = 12) -> CanopyFlow:
+    """The canopy momentum balance of Lowe, Koseff & Monismith (2005, "Oscillatory flow
+    through submerged canopies: 1. Velocity structure", J. Geophys. Res. 110, C10016) for
+    stems of negligible volume, at free-stream velocity U(t) = U0 cos(w t):
+
+        (1 + C_a lam_A) du/dt = dU/dt - (C_D a / 2) |u| u
+
+    The wave's pressure gradient drives the water among the stems, which the stems' drag
+    (C_D ``drag_coefficient``, a ``frontal_area`` per volume [1/m]) and the reaction of their
+    added mass (lam_A = ``added_mass_fraction``: C_a times the stems' added-mass volume per
+    unit volume; rho pi b^2 / 4 per length for a plate of width b) hold back. Far below the
+    canopy drag length L_s = 2 / (C_D a) (orbital excursion U0 / w << L_s) the flow is
+    inertial and u = U / (1 + C_a lam_A); far above it, u follows the drag's quasi-steady
+    balance with dU/dt. ``amplitude`` [m/s]: U0, a scalar or an array (e.g. one per height
+    above the bed); integrated over ``periods`` periods from the inertial solution, the last
+    four analysed."""
+    U0 = np.atleast_1d(_positive_array("amplitude", amplitude, "m/s"))
+    T = _positive("period", period, "s")
+    cd = _positive("drag_coefficient", drag_coefficient)
+    a = _positive("frontal_area", frontal_area, "1/m")
+    lam = float(added_mass_fraction)
+    if not math.isfinite(lam) or lam < 0:
+        raise ValueError(f"added_mass_fraction must be >= 0, got {added_mass_fraction!r}")
+    if not isinstance(periods, (int, np.integer)) or periods < 6:
+        raise ValueError(f"periods must be an integer of at least 6, got {periods!r}")
+    from scipy.integrate import solve_ivp
+    w = 2.0 * math.pi / T
+    c = 0.5 * cd * a
+
+    def rhs(t, u):
+        return (-w * U0 * math.sin(w * t) - c * np.abs(u) * u) / (1.0 + lam)
+
+    t_eval = np.linspace((periods - 4) * T, periods * T, 4 * 400, endpoint=False)
+    # from the inertial solution: its mean is 0, which the drag alone would only slowly
+    # bring a start from U0 to (U0 lam / (1 + lam) would be left over)
+    sol = solve_ivp(rhs, (0.0, periods * T), U0 / (1.0 + lam), t_eval=t_eval, max_step=T / 200,
+                    method="LSODA",   # stiff where the excursion is far past L_s
+                    rtol=1e-9, atol=1e-12 * float(U0.max()))
+    if not sol.success:
+        raise RuntimeError(f"canopy_flow: the integration failed: {sol.message}")
+    u = sol.y                                   # [n, samples]
+    cw, sw = np.cos(w * t_eval), np.sin(w * t_eval)
+    u1 = 2.0 * (u @ cw - 1j * (u @ sw)) / len(t_eval)      # u ~ Re(u1 e^{i w t})
+    free = np.mean(np.abs(cw) ** 3)
+    return CanopyFlow(amplitude_ratio=np.abs(u1) / U0, phase_lead=np.angle(u1),
+                      dissipation_ratio=np.mean(np.abs(u) ** 3, axis=1) / (free * U0 ** 3))

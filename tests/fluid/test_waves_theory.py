@@ -326,6 +326,48 @@ def test_vegetation_decay_grows_with_stem_height_and_density():
         alpha(0.07, 2.0, 0.3, 0.2, 1.95, -1.0)
 
 
+def test_canopy_flow_in_its_inertial_limit():
+    # Orbital excursion 1e-6 of the canopy drag length: the drag is negligible and
+    # (1 + lam) du/dt = dU/dt gives u = U / (1 + lam) exactly, in phase with U.
+    from fluid_node.waves import canopy_flow
+    lam = 0.05
+    r = canopy_flow(1e-6 * 2 * math.pi, 2.0, 1.0, 1.0, lam)      # L_s = 2 m, w = pi
+    assert r.amplitude_ratio[0] == pytest.approx(1 / (1 + lam), rel=1e-6)
+    assert abs(r.phase_lead[0]) < 1e-5
+    assert r.dissipation_ratio[0] == pytest.approx((1 + lam) ** -3, rel=1e-5)
+    # no canopy at all: the free stream itself
+    r = canopy_flow([0.1, 0.2], 2.0, 1e-12, 1e-12, 0.0)
+    np.testing.assert_allclose(r.amplitude_ratio, 1.0, rtol=1e-6)
+    np.testing.assert_allclose(r.dissipation_ratio, 1.0, rtol=1e-5)
+
+
+def test_canopy_flow_in_its_drag_limit():
+    # Excursion 1000 x L_s: du/dt is negligible beside the drag, so (C_D a / 2)|u|u =
+    # dU/dt = -w U0 sin wt: u = -sign(sin) (w U0 / c)^(1/2) |sin|^(1/2). Its first harmonic
+    # is (2/pi) int_0^pi sin^(3/2) = 1.11284 (w U0 / c)^(1/2), leading U by pi/2, and
+    # <|u|^3> = (w U0 / c)^(3/2) (1.74804 / pi). The neglected du/dt is about
+    # (L_s / A)^(1/2) = 3 % of the balance at this ratio, the bound on the tolerance (the
+    # integrated solution approaches the limit: 0.950, 0.991, 0.998 of it at 10, 100, 1000).
+    from fluid_node.waves import canopy_flow
+    w, c = math.pi, 0.5
+    U0 = 1000 * 2.0 * w                       # A = U0 / w = 1000 L_s
+    r = canopy_flow(U0, 2.0, 1.0, 1.0)
+    assert r.amplitude_ratio[0] * U0 == pytest.approx(1.11284 * math.sqrt(w * U0 / c), rel=0.02)
+    assert r.phase_lead[0] == pytest.approx(math.pi / 2, abs=0.1)
+    dq = (w * U0 / c) ** 1.5 * 1.74804 / math.pi / (4 / (3 * math.pi) * U0 ** 3)
+    assert r.dissipation_ratio[0] == pytest.approx(dq, rel=0.03)
+
+
+def test_canopy_flow_refuses_bad_input():
+    from fluid_node.waves import canopy_flow
+    with pytest.raises(ValueError, match="amplitude must be positive"):
+        canopy_flow([0.1, -0.1], 2.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="added_mass_fraction must be >= 0"):
+        canopy_flow(0.1, 2.0, 1.0, 1.0, -0.1)
+    with pytest.raises(ValueError, match="periods must be an integer of at least 6"):
+        canopy_flow(0.1, 2.0, 1.0, 1.0, periods=3)
+
+
 def test_effective_length_limits_of_luhar_2017():
     from fluid_node.waves import effective_blade_length as le
     # stiff (Ca -> 0): the whole blade; very flexible (Ca -> inf): 0.9 L^(-1/3) of it
