@@ -393,11 +393,15 @@ def analyse(runs: Path) -> dict:
     if "rigid" in result:
         result["rigid_force_budget"] = force_budget(runs / "rigid" / "results.h5", HI["rigid"])
         result["canopy_balance"] = canopy_prediction(result["rigid"]["incident"]["H0"])
+        if "empty" in HI:
+            result["flux_budget"] = flux_budget(HI["rigid"], HI["empty"])
     if (runs / "flexible" / "results.h5").exists():
         result["flexible_tips"] = blade_tips(runs / "flexible" / "results.h5")
     speeds = {v: velocity_amplitudes(runs / v / "results.h5") for v in variants}
     if any(speeds.values()):
         result["velocity_amplitude"] = speeds
+        result["canopy_velocity"] = {v: canopy_velocity(runs / v / "results.h5", HI[v])
+                                     for v in variants}
     return result
 
 
@@ -414,10 +418,89 @@ def velocity_amplitudes(path: Path) -> dict[str, float]:
     return out
 
 
-def write_report(result: dict, meta: dict, scheme: str = "flume") -> None:
-    """meadow.md/.json and docs/meadow.png; another scheme's runs go to meadow_<scheme>.*"""
+def _point_of(name: str) -> tuple[float, float]:
+    """(x, z) of a VELOCITY_PROBES probe from its name u_XXX_ZZ (cm)."""
+    for x, z in VELOCITY_PROBES:
+        if name == f"u_{int(round(100 * x)):03d}_{int(round(100 * z)):02d}":
+            return x, z
+    raise KeyError(name)
+
+
+def canopy_velocity(path: Path, incident: dict[float, float]) -> dict:
+    """Each velocity probe's first harmonic over the whole periods from T_START against
+    linear theory's for the local incident height (amplitude ratio, and its lead over the
+    local wave's crest in rad); and, for a probe at z = 0.10 m that stands at a blade, that
+    blade's mean power <Fx u> (W) against Dalrymple et al.'s (undisturbed linear velocity):
+    the share of the theory's dissipation the blade does."""
+    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    xs = np.array(sorted(incident))
+    hs = np.array([incident[x] for x in xs])
+    out = {}
+    with h5py.File(path, "r") as f:
+        t = f["probes/time"][:]
+        n = int((t[-1] + 1e-9 - T_START) // PERIOD)
+        t0, t1 = T_START, T_START + n * PERIOD
+        names = [v for v in f["probes"] if v.startswith("u_")]
+        bodies = set(f["bodies"]) if "bodies" in f else set()
+        for name in names:
+            x, z = _point_of(name)
+            g = min(GAUGES, key=lambda q: abs(q - x))
+            crest = _first_harmonic(t, f[f"probes/gauge_{int(round(100 * g)):03d}"][:],
+                                    t0, t1) * np.exp(-1j * k * (x - g))
+            u1 = _first_harmonic(t, f[f"probes/{name}"][:, 0], t0, t1)
+            H = float(np.interp(x, xs, hs))
+            U = 0.5 * H * w * math.cosh(k * z) / math.sinh(k * DEPTH)
+            entry = {"x": x, "z": z, "H_local": H, "amplitude_ratio": abs(u1) / U,
+                     "lead": float(np.angle(u1 * np.conj(crest)))}
+            i = round((x - START) / DX)
+            blade = f"blade{i:02d}"
+            if abs(z - 0.10) < 1e-9 and abs(blade_x(i) - x) < 1e-9 and blade in bodies:
+                tb = f[f"bodies/{blade}/time"][:]
+                m = (tb >= t0) & (tb < t1)
+                u = np.interp(tb[m], t, f[f"probes/{name}"][:, 0])
+                zz = np.linspace(0.0, LENGTH, 201)
+                Uz = 0.5 * H * w * np.cosh(k * zz) / math.sinh(k * DEPTH)
+                theory = 0.5 * 1000.0 * CD * WIDTH * np.trapezoid(Uz ** 3, zz) * 4 / (3 * math.pi)
+                entry["blade_power"] = float(np.mean(f[f"bodies/{blade}/force"][:, 0][m] * u))
+                entry["blade_power_over_theory"] = entry["blade_power"] / theory
+            out[name] = entry
+    return out
+
+
+def flux_budget(incident_rigid: dict, incident_empty: dict) -> dict:
+    """The wave energy flux the rigid meadow loses between its ends, rho g H^2 c_g / 8 of
+    the incident heights with the empty flume's own loss taken out (H = H0 K), against
+    Dalrymple et al.'s dissipation of all 41 blades at those same local heights: if the
+    blades dissipated what the theory says, the ratio would be 1 whatever the decay."""
+    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    cg = 0.5 * (w / k) * (1 + 2 * k * DEPTH / math.sinh(2 * k * DEPTH))
+    xs = np.array(sorted(incident_rigid))
+    K = np.array([incident_rigid[x] / incident_empty[x] for x in xs])
+    K /= K[list(xs).index(START)]
+    H = incident_rigid[START] * K
+    zz = np.linspace(0.0, LENGTH, 201)
+
+    def blade_power(h):
+        U = 0.5 * h * w * np.cosh(k * zz) / math.sinh(k * DEPTH)
+        return 0.5 * 1000.0 * CD * WIDTH * np.trapezoid(U ** 3, zz) * 4 / (3 * math.pi)
+
+    flux = lambda h: 1000.0 * 9.81 * h ** 2 / 8 * cg
+    xb = np.array([blade_x(i) for i in range(len(blade_names()))])
+    theory = float(sum(blade_power(h) for h in np.interp(xb, xs, H)) / SPACING)
+    lost = float(flux(H[list(xs).index(START)]) - flux(H[list(xs).index(END)]))
+    return {"flux_in": float(flux(H[list(xs).index(START)])), "flux_lost": lost,
+            "dissipation_theory": theory, "ratio": lost / theory}
+
+
+def report_stem(scheme: str, velocity: bool) -> str:
+    """meadow, meadow_<scheme> for another scheme, + _velocity for the velocity-probe runs."""
+    return ("meadow" if scheme == "flume" else f"meadow_{scheme}") + \
+        ("_velocity" if velocity else "")
+
+
+def write_report(result: dict, meta: dict, stem: str = "meadow") -> None:
+    """<stem>.md/.json in benchmarks/results and docs/<stem>.png."""
     RESULTS.mkdir(parents=True, exist_ok=True)
-    stem = "meadow" if scheme == "flume" else f"meadow_{scheme}"
     (RESULTS / f"{stem}.json").write_text(json.dumps({"meta": meta, **result}, indent=2))
     inner = result["inner_gauges"]
     lines = ["| x (m) | H_I empty (cm) | H_I rigid (cm) | H_I flexible (cm) | K rigid | K rigid, "
@@ -484,6 +567,25 @@ def write_report(result: dict, meta: dict, scheme: str = "flume") -> None:
                   + ", ".join(f"{a:.3f}" for a in c["amplitude_ratio"])
                   + f"; so the drag dissipates {c['dissipation_share']:.3f} of what "
                   f"Dalrymple et al.'s undisturbed velocity gives"]
+    if "flux_budget" in result:
+        fb = result["flux_budget"]
+        lines.append(f"- energy flux lost over the meadow (rho g H^2 c_g / 8 of the incident "
+                     f"heights, the empty flume's loss taken out): {fb['flux_lost']:.3f} of "
+                     f"{fb['flux_in']:.3f} W/m; Dalrymple et al.'s dissipation of the 41 "
+                     f"blades at the same local heights: {fb['dissipation_theory']:.3f} W/m "
+                     f"(ratio {fb['ratio']:.3f})")
+    for v, probes in result.get("canopy_velocity", {}).items():
+        lines += ["", f"{v}: u's first harmonic against linear theory's for the local "
+                  f"incident height (lead over the local crest, rad)" +
+                  ("; at a blade, its mean power <Fx u> against Dalrymple et al.'s" if
+                   any("blade_power" in e for e in probes.values()) else "")]
+        for name, e in sorted(probes.items(), key=lambda kv: (kv[1]["x"], kv[1]["z"])):
+            extra = (f"; blade power {1000 * e['blade_power']:.2f} mW, "
+                     f"{e['blade_power_over_theory']:.3f} of the theory's"
+                     if "blade_power" in e else "")
+            lines.append(f"- x = {e['x']:.3f} m, z = {e['z']:.2f} m: "
+                         f"{e['amplitude_ratio']:.3f} (H_I {100 * e['H_local']:.2f} cm), lead "
+                         f"{e['lead']:+.3f}{extra}")
     lines.append(f"- runs: {json.dumps(meta.get('runs', []))}")
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -527,7 +629,10 @@ def main() -> None:
                     help="add velocity probes in the canopy (and print their amplitudes)")
     ap.add_argument("--scheme", default="flume", choices=list(SCHEMES),
                     help="the fluid's scheme: the flume case's (default) or the wave cell's")
+    ap.add_argument("--t-start", type=float, default=T_START,
+                    help="s: the analysis from here (default 12; the 14 s velocity runs: 10)")
     args = ap.parse_args()
+    globals()["T_START"] = args.t_start
     if args.write_case:
         CASE.write_text(case_text("flexible"))
         print(f"wrote {CASE}")
@@ -543,16 +648,16 @@ def main() -> None:
             r["load_1min_after"] = os.getloadavg()[0]
             (args.runs / v / "bench.json").write_text(json.dumps(r))
             print(json.dumps(r), flush=True)
+    stem = report_stem(args.scheme, args.velocity)
     if args.analyse is not None:
         # an analysis of earlier runs keeps their date beside its own
-        stem = "meadow" if args.scheme == "flume" else f"meadow_{args.scheme}"
         old = RESULTS / f"{stem}.json"
         meta["analysed"] = meta["date"]
         if old.exists():
             meta["date"] = json.loads(old.read_text()).get("meta", {}).get("date", meta["date"])
     meta["runs"] = run_info(args.analyse or args.runs)
     meta["scheme"] = args.scheme
-    write_report(analyse(args.analyse or args.runs), meta, args.scheme)
+    write_report(analyse(args.analyse or args.runs), meta, stem)
 
 
 if __name__ == "__main__":
