@@ -245,6 +245,21 @@ def blade_tips(path: Path) -> dict:
             "sway_front": sway[0], "sway_back": sway[-1]}
 
 
+def linear_u(H: float, z):
+    """Linear theory's horizontal velocity amplitude [m/s] at heights z above the bed under
+    a wave of height H (the flume's depth and period)."""
+    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    return 0.5 * H * w * np.cosh(k * np.asarray(z, float)) / math.sinh(k * DEPTH)
+
+
+def theory_blade_power(H: float) -> float:
+    """Dalrymple et al.'s mean drag power of one rigid blade [W] under a wave of height H:
+    1/2 rho C_D b int |U|^3 dz <|cos|^3>, <|cos|^3> = 4 / (3 pi)."""
+    z = np.linspace(0.0, LENGTH, 201)
+    return float(0.5 * 1000.0 * CD * WIDTH * np.trapezoid(linear_u(H, z) ** 3, z)
+                 * 4 / (3 * math.pi))
+
+
 def _first_harmonic(t, y, t0: float, t1: float) -> complex:
     """Z with y ~ Re(Z e^{i w t}) + mean over t0 <= t < t1 (least squares)."""
     w = 2 * math.pi / PERIOD
@@ -261,9 +276,9 @@ def morison_first_harmonic(H: float, flow=None) -> complex:
     bed (the local wave's crest): flow None takes U as it is (Dalrymple et al.'s assumption),
     "canopy" the velocity among the stems that the canopy momentum balance
     (waves.canopy_flow) gives for it."""
-    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    w = 2 * math.pi / PERIOD
     z = np.linspace(0.0, LENGTH, 81)
-    U = 0.5 * H * w * np.cosh(k * z) / math.sinh(k * DEPTH)
+    U = linear_u(H, z)
     tt = np.linspace(0.0, PERIOD, 720, endpoint=False)
     if flow == "canopy":
         added = math.pi * WIDTH ** 2 / 4 / (DX * SPACING)
@@ -323,9 +338,9 @@ def canopy_prediction(H0: float) -> dict:
     H0: the flow among the stems against linear theory's (amplitude and lead at a few
     heights) and the share of Dalrymple et al.'s dissipation the drag does, depth-weighted
     (the drag's power |U|^3 at each height)."""
-    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    w = 2 * math.pi / PERIOD
     z = np.linspace(0.0, LENGTH, 41)[1:]
-    U = 0.5 * H0 * w * np.cosh(k * z) / math.sinh(k * DEPTH)
+    U = linear_u(H0, z)
     cf = canopy_flow(U, PERIOD, CD, WIDTH / (DX * SPACING),
                      math.pi * WIDTH ** 2 / 4 / (DX * SPACING))
     share = float(np.trapezoid(cf.dissipation_ratio * U ** 3, z) / np.trapezoid(U ** 3, z))
@@ -432,7 +447,7 @@ def canopy_velocity(path: Path, incident: dict[float, float]) -> dict:
     local wave's crest in rad); and, for a probe at z = 0.10 m that stands at a blade, that
     blade's mean power <Fx u> (W) against Dalrymple et al.'s (undisturbed linear velocity):
     the share of the theory's dissipation the blade does."""
-    k, w = wavenumber(PERIOD, DEPTH), 2 * math.pi / PERIOD
+    k = wavenumber(PERIOD, DEPTH)
     xs = np.array(sorted(incident))
     hs = np.array([incident[x] for x in xs])
     out = {}
@@ -449,7 +464,7 @@ def canopy_velocity(path: Path, incident: dict[float, float]) -> dict:
                                     t0, t1) * np.exp(-1j * k * (x - g))
             u1 = _first_harmonic(t, f[f"probes/{name}"][:, 0], t0, t1)
             H = float(np.interp(x, xs, hs))
-            U = 0.5 * H * w * math.cosh(k * z) / math.sinh(k * DEPTH)
+            U = float(linear_u(H, z))
             entry = {"x": x, "z": z, "H_local": H, "amplitude_ratio": abs(u1) / U,
                      "lead": float(np.angle(u1 * np.conj(crest)))}
             i = round((x - START) / DX)
@@ -458,11 +473,8 @@ def canopy_velocity(path: Path, incident: dict[float, float]) -> dict:
                 tb = f[f"bodies/{blade}/time"][:]
                 m = (tb >= t0) & (tb < t1)
                 u = np.interp(tb[m], t, f[f"probes/{name}"][:, 0])
-                zz = np.linspace(0.0, LENGTH, 201)
-                Uz = 0.5 * H * w * np.cosh(k * zz) / math.sinh(k * DEPTH)
-                theory = 0.5 * 1000.0 * CD * WIDTH * np.trapezoid(Uz ** 3, zz) * 4 / (3 * math.pi)
                 entry["blade_power"] = float(np.mean(f[f"bodies/{blade}/force"][:, 0][m] * u))
-                entry["blade_power_over_theory"] = entry["blade_power"] / theory
+                entry["blade_power_over_theory"] = entry["blade_power"] / theory_blade_power(H)
             out[name] = entry
     return out
 
@@ -478,15 +490,9 @@ def flux_budget(incident_rigid: dict, incident_empty: dict) -> dict:
     K = np.array([incident_rigid[x] / incident_empty[x] for x in xs])
     K /= K[list(xs).index(START)]
     H = incident_rigid[START] * K
-    zz = np.linspace(0.0, LENGTH, 201)
-
-    def blade_power(h):
-        U = 0.5 * h * w * np.cosh(k * zz) / math.sinh(k * DEPTH)
-        return 0.5 * 1000.0 * CD * WIDTH * np.trapezoid(U ** 3, zz) * 4 / (3 * math.pi)
-
     flux = lambda h: 1000.0 * 9.81 * h ** 2 / 8 * cg
     xb = np.array([blade_x(i) for i in range(len(blade_names()))])
-    theory = float(sum(blade_power(h) for h in np.interp(xb, xs, H)) / SPACING)
+    theory = sum(theory_blade_power(h) for h in np.interp(xb, xs, H)) / SPACING
     lost = float(flux(H[list(xs).index(START)]) - flux(H[list(xs).index(END)]))
     return {"flux_in": float(flux(H[list(xs).index(START)])), "flux_lost": lost,
             "dissipation_theory": theory, "ratio": lost / theory}
