@@ -410,15 +410,16 @@ def write_md(runs, stab, dp, end_time):
          "Cases `cases/blade_waves_2d_l{05,10,20}.toml` (resolved envelope), "
          "`cases/blade_waves_2d_morison_l{05,10,20}.toml` (Morison line load) and "
          "`cases/blade_waves_3d_l20.toml` through `cosim run` on this project's shared "
-         f"2-core VM ({time.strftime('%Y-%m-%d')}; wall times scatter with the other "
-         f"users' load). Requested end time: {end_time} s"
+         f"2-core VM (each run's date in the run details; wall times scatter with the "
+         f"other users' load). Requested end time: {end_time} s"
          + (f", dp {dp} m" if dp else ", case dp") + ".", "", "## Against the paper", ""]
     L += comparison_table(runs)
     L += ["", "## Run details", "",
-          "| case | t reached [s] | steps/s | projected 25 s [h] | energy created / "
-          "exchanged | still-water Fx / Fz at t0 [N] |", "|" + "---|" * 6]
+          "| case | run on | t reached [s] | steps/s | projected 25 s [h] | energy created / "
+          "exchanged | still-water Fx / Fz at t0 [N] |", "|" + "---|" * 7]
     for r in runs:
-        L.append(f"| {r['case']} | {fmt(r.get('t_reached'), '.4f')} | "
+        L.append(f"| {r['case']} | {r.get('date', '-')} | "
+                 f"{fmt(r.get('t_reached'), '.4f')} | "
                  f"{fmt(r.get('steps_per_s'), '.3g')} | {fmt(r.get('projected_25s_h'), '.2f')} "
                  f"| {fmt(r.get('energy_ratio'), '.4f')} | {fmt(r.get('fx_still'), '.1e')} / "
                  f"{fmt(r.get('fz_still'), '.3f')} |")
@@ -528,6 +529,9 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(ROOT / "runs" / "bench_blades"))
     ap.add_argument("--from-json", action="store_true",
                     help="rewrite blades.md from blades.json without running anything")
+    ap.add_argument("--keep-others", action="store_true",
+                    help="keep the rows (and, with --no-stability, the stability study) of "
+                         "the cases not in --cases from blades.json, each with its own date")
     ap.add_argument("--reuse", action="store_true",
                     help="analyse runs already finished in --runs (status.json) instead of "
                          "running them again")
@@ -546,6 +550,7 @@ def main(argv=None) -> int:
         sets = [f"run.end_time={end}"] + dp_sets(key, a.dp)
         r = first_wave(analyse(run_case(key, runs_dir / key, sets), key), key)
         r["plots"] = plots(r, key)
+        r["date"] = time.strftime("%Y-%m-%d")
         runs.append(r)
         print(key, {k: v for k, v in r.items() if not k.startswith("_")}, flush=True)
 
@@ -585,6 +590,14 @@ def main(argv=None) -> int:
         print(RESULTS / "blades_sweep.md")
     if not (runs or stab):
         return 0
+    if a.keep_others and (RESULTS / "blades.json").exists():
+        old = json.loads((RESULTS / "blades.json").read_text())
+        fresh = {r["case"] for r in runs}
+        order = ["m05", "m10", "m20", "l05", "l10", "l20", "3d"]
+        runs = sorted(runs + [r for r in old["runs"] if r["case"] not in fresh],
+                      key=lambda r: order.index(r["case"]))
+        if not stab:
+            stab = [tuple(x) for x in old.get("stability", [])]
     write_md(runs, stab, a.dp, a.end_time)
     if runs and not a.dp:
         write_readme_table(runs)
