@@ -232,7 +232,8 @@ def test_morison_reaction_reaches_the_fluid(morison_l20, tmp_path):
     """The same run with spacing = 0 (no reaction on the fluid) has a different velocity
     15 cm upstream (the blade's wake and reflection), but only slightly: one 2 cm blade per
     0.12 m takes a small share of the wave's momentum (less than 10 % of the probe's peak
-    speed: an upper bound for "small", not a fit; measured 0.7 % at dp = 0.04 m, 5 s)."""
+    speed: an upper bound for "small", not a fit; measured 5.1 % at dp = 0.04 m, 5 s, with
+    the cases' coefh 1.5 and water's viscosity; 0.7 % with the old coefh 1, alpha 0.01)."""
     free = morison_run(tmp_path, "blade_waves_2d_morison_l20.toml", 5.0,
                        "fluid.bodies.blade.spacing=0")
     u1 = morison_l20["probes/u_blade"][:, 0]
@@ -247,7 +248,8 @@ def test_morison_reaction_reaches_the_fluid(morison_l20, tmp_path):
 def test_morison_l05_stays_upright(tmp_path):
     """The 5 cm blade (Cauchy number 1) stays upright through the first wave, as the
     paper's and the experiment's: its tip keeps 95 % of its height above the base (the
-    criterion of the resolved case's xfail above; measured 99 %)."""
+    criterion of the resolved case's xfail above; measured 98.7 % at this dp, 95.7 % in the
+    case's own 25 s at dp = 0.02)."""
     r = morison_run(tmp_path, "blade_waves_2d_morison_l05.toml", 6.0)
     nodes = r["bodies/blade/node_position"]
     height = (nodes[:, -1, 2] - nodes[:, 0, 2]) / 0.05
