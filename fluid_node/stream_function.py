@@ -19,6 +19,7 @@ height and period:
   so this is the wave such a cell can hold; the fluid then has zero net momentum.
 - ``current = "eulerian"``: zero mean velocity at a fixed point below the troughs, c_E = 0
   (the open sea far from any wall; it carries the Stokes drift's mass flux).
+``current_value`` gives either criterion another value than 0.
 The two phase speeds differ by that flux over the depth, g a^2 / (2 c d) at small heights.
 """
 from __future__ import annotations
@@ -109,6 +110,8 @@ class StreamFunctionWave:
     wave.velocity(x, z, t)                         # (u, w) [m/s], z above the bed
     wave.pressure(x, z, t)                         # gauge pressure / rho [m^2/s^2]
 
+    ``current_value`` [m/s]: the value the chosen mean current takes (default 0, the two
+    criteria above; a wave on a current, or Fenton's program's test wave, sets it).
     The crest is at x = crest_x at t = 0 and travels towards +x. ``terms``: the number N of
     Fourier terms (Fenton advises 10-20 for waves well below breaking; the residual of the
     surface conditions between the collocation points, ``residual``, says whether N was
@@ -119,7 +122,7 @@ class StreamFunctionWave:
 
     def __init__(self, height: float, period: float, depth: float, current: str = "stokes",
                  terms: int = 20, height_steps: int = 4, crest_x: float = 0.0,
-                 g: float = G):
+                 g: float = G, current_value: float = 0.0):
         for name, v, unit in (("height", height, "m"), ("period", period, "s"),
                               ("depth", depth, "m"), ("g", g, "m/s^2")):
             try:
@@ -130,6 +133,14 @@ class StreamFunctionWave:
                 raise ValueError(f"{name} must be a positive finite number [{unit}], got {v!r}")
         if current not in CURRENTS:
             raise ValueError(f"current must be one of {', '.join(CURRENTS)}, got {current!r}")
+        try:
+            current_value = float(current_value)
+            ok = math.isfinite(current_value)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"current_value must be a finite number [m/s], "
+                             f"got {current_value!r}")
         if isinstance(terms, bool) or not isinstance(terms, int) or not 2 <= terms <= 64:
             raise ValueError(f"terms must be an integer from 2 to 64, got {terms!r}")
         if isinstance(height_steps, bool) or not isinstance(height_steps, int) \
@@ -138,6 +149,7 @@ class StreamFunctionWave:
         self.height, self.period, self.depth, self.g = (float(height), float(period),
                                                         float(depth), float(g))
         self.current, self.terms, self.crest_x = current, terms, float(crest_x)
+        self.current_value = current_value
         self._solve(height_steps)
 
     # ------------------------------------------------------------------ the equations
@@ -169,7 +181,7 @@ class StreamFunctionWave:
         mean = (0.5 * (eta[0] + eta[-1]) + eta[1:-1].sum()) / n - 1.0
         height = eta[0] - eta[-1] - h_over_d
         period = kd * c * self._t_scaled - 2.0 * math.pi
-        cur = c - q if self.current == "stokes" else c - ubar
+        cur = (c - q if self.current == "stokes" else c - ubar) - self._current_scaled
         return np.concatenate([kin, dyn, [mean, height, period, cur]])
 
     def _jacobian(self, z, h_over_d):
@@ -202,6 +214,7 @@ class StreamFunctionWave:
         from scipy.optimize import root
         d, g = self.depth, self.g
         self._t_scaled = self.period * math.sqrt(g / d)
+        self._current_scaled = self.current_value / math.sqrt(g * d)
         h_over_d = self.height / d
         guess = self._linear_guess(h_over_d / steps)
         l_lin = 2.0 * math.pi / guess[0]

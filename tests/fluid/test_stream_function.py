@@ -1,8 +1,9 @@
 """The stream-function (Fourier) steady-wave solver, fluid_node.stream_function, against the
 limits it must reach: the linear dispersion relation and second-order Stokes theory at small
 heights, the Stokes drift that separates the two current criteria, Stokes' deep-water
-dispersion to fourth order, the surface conditions between the collocation points, and the
-highest wave (Williams 1981). No SPH here."""
+dispersion to fourth order, the surface conditions between the collocation points, the
+highest wave (Williams 1981), and a steep wave as Fenton's own program solves it. No SPH
+here."""
 import math
 
 import numpy as np
@@ -132,10 +133,43 @@ def test_fit_limits():
 @pytest.mark.parametrize("kw, match", [
     (dict(height=0.0), "height"), (dict(period=-1.0), "period"), (dict(depth="x"), "depth"),
     (dict(current="lagrangian"), "current"), (dict(terms=1), "terms"),
-    (dict(height_steps=0), "height_steps"),
+    (dict(height_steps=0), "height_steps"), (dict(current_value=float("nan")), "current_value"),
 ])
 def test_bad_input_names_the_argument(kw, match):
     args = dict(height=0.05, period=2.0, depth=0.3)
     args.update(kw)
     with pytest.raises(ValueError, match=match):
         StreamFunctionWave(**args)
+
+
+# J. D. Fenton's program Fourier (the Fourier-approximation method of Rienecker & Fenton 1981
+# as Fenton 1988 gives it), run on the example input it is distributed with ("Test wave":
+# H/d = 0.6, T (g/d)^1/2 = 12.6042742750227, Eulerian current 0.142808698122903 (g d)^1/2,
+# 50 terms, 5 height steps), as archived with its output in github.com/ricbencar/
+# fenton-nolinear-calculator (fourier/fenton/Data.dat and Solution.res). A steep wave, 80 %
+# of the highest of its length; its integral quantities scaled by g and the mean depth:
+FENTON_TEST_WAVE = {"wavelength": 15.7654, "celerity": 1.2508, "stokes_current": 0.1705,
+                    "volume_flux_in_wave_frame": 1.0803, "bernoulli": 1.6220,
+                    "mean_speed_in_wave_frame": 1.1080}
+
+
+def test_a_steep_wave_as_fentons_program_solves_it():
+    """The same wave from our solver, with Fenton's inputs (d = 1 m): every integral quantity
+    within 1e-4 of Fenton's program's, which prints four decimals (a rounding error of at
+    most 5e-5) of a solution converged as ours is, by the same equations."""
+    d = 1.0
+    wave = StreamFunctionWave(height=0.6 * d, period=12.6042742750227 * math.sqrt(d / G),
+                              depth=d, current="eulerian",
+                              current_value=0.142808698122903 * math.sqrt(G * d),
+                              terms=50, height_steps=5)
+    sq = math.sqrt(G * d)
+    got = {"wavelength": wave.wavelength / d, "celerity": wave.celerity / sq,
+           "stokes_current": wave.stokes_current / sq,
+           "volume_flux_in_wave_frame": wave.volume_flux / (d * sq),
+           "bernoulli": wave.bernoulli / (G * d),
+           "mean_speed_in_wave_frame": wave.celerity / sq - wave.eulerian_current / sq}
+    for key, want in FENTON_TEST_WAVE.items():
+        assert got[key] == pytest.approx(want, abs=1e-4), (key, got[key], want)
+    # the surface conditions between the collocation points: measured 9e-7 of g d; 20 terms
+    # leave 7e-4 and 10 terms 1e-2 for this wave (so the bound tells whether 50 were enough)
+    assert wave.residual < 1e-5
