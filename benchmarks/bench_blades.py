@@ -543,6 +543,12 @@ def main(argv=None) -> int:
         d = json.loads((RESULTS / "blades.json").read_text())
         write_md(d["runs"], d["stability"], d.get("dp"), d.get("end_time", 25.0))
         return 0
+    if a.keep_others and (RESULTS / "blades.json").exists():   # refused before any run
+        old = json.loads((RESULTS / "blades.json").read_text())
+        if (old.get("dp"), old.get("end_time", 25.0)) != (a.dp, a.end_time):
+            ap.error(f"--keep-others: blades.json's rows ran at dp {old.get('dp')} and end "
+                     f"time {old.get('end_time', 25.0)} s, this run at dp {a.dp} and "
+                     f"{a.end_time} s: their rows would not compare")
     runs_dir = Path(a.runs)
     runs = []
     for key in a.cases:
@@ -550,7 +556,10 @@ def main(argv=None) -> int:
         sets = [f"run.end_time={end}"] + dp_sets(key, a.dp)
         r = first_wave(analyse(run_case(key, runs_dir / key, sets), key), key)
         r["plots"] = plots(r, key)
-        r["date"] = time.strftime("%Y-%m-%d")
+        status = Path(r["out"]) / "status.json"
+        # a re-analysed run keeps the day it ran (its status file's)
+        r["date"] = time.strftime("%Y-%m-%d", time.localtime(
+            status.stat().st_mtime if REUSE and status.exists() else time.time()))
         runs.append(r)
         print(key, {k: v for k, v in r.items() if not k.startswith("_")}, flush=True)
 

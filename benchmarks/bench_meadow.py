@@ -282,8 +282,8 @@ def morison_first_harmonic(H: float, flow=None) -> complex:
     tt = np.linspace(0.0, PERIOD, 720, endpoint=False)
     if flow == "canopy":
         added = math.pi * WIDTH ** 2 / 4 / (DX * SPACING)
-        cf = canopy_flow(U[1:], PERIOD, CD, WIDTH / (DX * SPACING), added)
-        u1 = np.r_[0.0, cf.amplitude_ratio * U[1:]] * np.exp(1j * np.r_[0.0, cf.phase_lead])
+        cf = canopy_flow(U, PERIOD, CD, WIDTH / (DX * SPACING), added)
+        u1 = cf.amplitude_ratio * U * np.exp(1j * cf.phase_lead)
     else:
         u1 = U.astype(complex)
     # the in-canopy flow's first harmonic only (its higher harmonics are a few per cent)
@@ -492,7 +492,11 @@ def flux_budget(incident_rigid: dict, incident_empty: dict) -> dict:
     H = incident_rigid[START] * K
     flux = lambda h: 1000.0 * 9.81 * h ** 2 / 8 * cg
     xb = np.array([blade_x(i) for i in range(len(blade_names()))])
-    theory = sum(theory_blade_power(h) for h in np.interp(xb, xs, H)) / SPACING
+    # each blade stands for a strip DX long centred on it: the two at the ends lie half
+    # outside the stretch between the gauges at START and END
+    share = np.where((np.arange(len(xb)) == 0) | (np.arange(len(xb)) == len(xb) - 1), 0.5, 1.0)
+    theory = float(sum(w * theory_blade_power(h) for w, h in zip(share, np.interp(xb, xs, H)))
+                   / SPACING)
     lost = float(flux(H[list(xs).index(START)]) - flux(H[list(xs).index(END)]))
     return {"flux_in": float(flux(H[list(xs).index(START)])), "flux_lost": lost,
             "dissipation_theory": theory, "ratio": lost / theory}

@@ -117,8 +117,11 @@ class Credentials:
     def dictionary_file(self) -> str:
         """A new file holding this user for Zenoh to check accepted links against: mode 0600
         in a private 0700 folder. Zenoh reads it once, when the session opens, so
-        `open_session` removes it straight after; removal at exit covers a config that is
-        never opened (a process killed between the two leaves it: nothing else can)."""
+        `open_session` removes it as soon as zenoh.open returns; removal at exit covers a
+        config that is never opened. A process killed before zenoh.open returns leaves it,
+        and a peer stays in zenoh.open while it waits for its router (up to its connect
+        timeout): the launcher's SIGKILL of participants still joining can hit that wait.
+        Each config can therefore be opened once: open_session spends it."""
         import atexit
         import shutil
         import tempfile
@@ -285,7 +288,8 @@ class ListenError(ConnectionError):
 
 
 def open_session(conf: zenoh.Config, who: str = "") -> zenoh.Session:
-    """Open a session; a failure is one line without Zenoh's internals."""
+    """Open a session; a failure is one line without Zenoh's internals. The config's
+    credentials file is removed on return, so a config opens once (build another)."""
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
