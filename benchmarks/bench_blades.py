@@ -48,6 +48,8 @@ MODEL = {"l05": "2-D resolved", "l10": "2-D resolved", "l20": "2-D resolved",
 # density: its reaction belongs to the hydrodynamic force the paper reports
 ADDED_MASS = 1000.0 * 1.0 * math.pi * 0.02 ** 2 / 4
 PERIOD = 2.0
+#: the cases in the order of the tables (the Morison blades first: they compare)
+TABLE_ORDER = ("m05", "m10", "m20", "l05", "l10", "l20", "3d")
 # El Rahi et al. 2023 (physics.md "Reported results"); None = not reported
 PAPER = {"l05": dict(fx_max=0.08, fx_min=None),
          "l10": dict(fx_max=None, fx_min=-0.09),
@@ -515,8 +517,7 @@ def write_sweep_md(sweeps):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--cases", nargs="*",
-                    default=["m05", "m10", "m20", "l05", "l10", "l20", "3d"],
+    ap.add_argument("--cases", nargs="*", default=list(TABLE_ORDER),
                     choices=list(CASES))
     ap.add_argument("--dp", type=float, default=None, help="particle spacing (m)")
     ap.add_argument("--end-time", type=float, default=25.0)
@@ -543,11 +544,12 @@ def main(argv=None) -> int:
         d = json.loads((RESULTS / "blades.json").read_text())
         write_md(d["runs"], d["stability"], d.get("dp"), d.get("end_time", 25.0))
         return 0
-    if a.keep_others and (RESULTS / "blades.json").exists():   # refused before any run
-        old = json.loads((RESULTS / "blades.json").read_text())
-        if (old.get("dp"), old.get("end_time", 25.0)) != (a.dp, a.end_time):
-            ap.error(f"--keep-others: blades.json's rows ran at dp {old.get('dp')} and end "
-                     f"time {old.get('end_time', 25.0)} s, this run at dp {a.dp} and "
+    kept = None   # --keep-others: the earlier blades.json, checked before any run
+    if a.keep_others and (RESULTS / "blades.json").exists():
+        kept = json.loads((RESULTS / "blades.json").read_text())
+        if (kept.get("dp"), kept.get("end_time", 25.0)) != (a.dp, a.end_time):
+            ap.error(f"--keep-others: blades.json's rows ran at dp {kept.get('dp')} and end "
+                     f"time {kept.get('end_time', 25.0)} s, this run at dp {a.dp} and "
                      f"{a.end_time} s: their rows would not compare")
     runs_dir = Path(a.runs)
     runs = []
@@ -599,14 +601,12 @@ def main(argv=None) -> int:
         print(RESULTS / "blades_sweep.md")
     if not (runs or stab):
         return 0
-    if a.keep_others and (RESULTS / "blades.json").exists():
-        old = json.loads((RESULTS / "blades.json").read_text())
+    if kept is not None:
         fresh = {r["case"] for r in runs}
-        order = ["m05", "m10", "m20", "l05", "l10", "l20", "3d"]
-        runs = sorted(runs + [r for r in old["runs"] if r["case"] not in fresh],
-                      key=lambda r: order.index(r["case"]))
+        runs = sorted(runs + [r for r in kept["runs"] if r["case"] not in fresh],
+                      key=lambda r: TABLE_ORDER.index(r["case"]))
         if not stab:
-            stab = [tuple(x) for x in old.get("stability", [])]
+            stab = [tuple(x) for x in kept.get("stability", [])]
     write_md(runs, stab, a.dp, a.end_time)
     if runs and not a.dp:
         write_readme_table(runs)
