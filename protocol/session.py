@@ -160,8 +160,8 @@ _DICTIONARIES: set[str] = set()
 
 def discard_dictionary(conf: zenoh.Config) -> None:
     """Remove the credentials file `conf` names, once Zenoh has read it (it reads it when the
-    session opens and never again), so no password stays on disk after a run, not even
-    one whose processes were killed."""
+    session opens and never again), so no password stays on disk after the open, even in a
+    process killed later (one killed during the open leaves it: dictionary_file)."""
     import shutil
     try:
         path = json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file") or "null")
