@@ -231,6 +231,10 @@ FLUID_SECTION = Table({
     "limits": optional(LIMITS, {}, "divergence detection"),
     "threads": optional(int, 0, "Numba threads; 0 = Numba's default (NUMBA_NUM_THREADS)",
                         check=non_negative, expect="non-negative"),
+    "device": optional(str, "cpu", "where the step runs: cpu, or cuda (an NVIDIA GPU through "
+                       "numba-cuda, pip install -e '.[gpu]'; NUMBA_ENABLE_CUDASIM=1 runs it "
+                       "under Numba's simulator; docs/fluid.md, GPU, lists what it supports)",
+                       choices=("cpu", "cuda")),
 }, doc="weakly compressible SPH fluid (fluid_node.sph)")
 
 

@@ -263,8 +263,56 @@ class FluidSolver:
 
         t0 = _time.perf_counter()
         self.k = sc.kernels_for(self.features)
+        self._gpu = self._setup_cuda(s, origin) if s["device"] == "cuda" else None
+        self._host_stale = False   # the host arrays behind the device's (CUDA path)
         self._warm_up()
+        if self._gpu is not None:
+            self._gpu.upload(self.S, self.S0, self.kind, self.ids, self.n)
         self.compile_seconds = _time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ CUDA path
+    def _setup_cuda(self, s, origin):
+        """The device twin of this solver's step (fluid_node.sph.cuda), or a CaseError naming
+        fluid.device and what stands in the way."""
+        from . import cuda as gpu
+        why = gpu.available()
+        if why is not None:
+            raise CaseError(f"{origin}: fluid.device = 'cuda': {why}")
+        missing = [name for name, used in (
+            ("viscosity.model = 'laminar_sps'", self.features.visc == sc.VISC_LAMINAR_SPS),
+            ("shifting", self.features.shift),
+            ("boundary = 'mdbc' (or mdbc body envelopes)", self.mdbc),
+            ("point forces (Morison bodies)", self._point_forces is not None),
+            ("wave_cell.relax_length > 0", self._relax is not None)) if used]
+        if missing:
+            raise CaseError(f"{origin}: fluid.device = 'cuda' does not support "
+                            f"{'; '.join(missing)} yet: use device = 'cpu' for this case "
+                            "(docs/fluid.md, GPU)")
+        return gpu.CudaStep(self.features, len(self.S), int(self._ng.prod()), self._par,
+                            self.dmin, self.dmax, self._icell, self._ng, self._lg, self._per,
+                            len(self._body_pos), self._damping)
+
+    def _sync_host(self):
+        """Bring the host arrays up to the device's state (CUDA path; a no-op on the CPU)."""
+        if self._gpu is not None and self._host_stale:
+            self._gpu.download(self.S, self.S0, self.kind, self.ids, self._cstart, self.n)
+            self._host_stale = False
+
+    def _place_bodies(self) -> int:
+        """Body particles to self._body_pos / _body_vel; returns how many were found."""
+        if self._gpu is not None:
+            self._host_stale = True
+            return self._gpu.set_body_motion(self.n, self._body_id0, self._body_pos,
+                                             self._body_vel)
+        return sc.set_body_motion(self.S, self.kind, self.ids, self.n, self._body_id0,
+                                  self._body_pos, self._body_vel)
+
+    def _sum_body_forces(self):
+        if self._gpu is not None:
+            self._gpu.body_forces(self.n, self._body_id0, self._body_force)
+        else:
+            sc.body_forces(self.A, self.kind, self.ids, self.n, self._body_id0, self.mass,
+                           self._body_force)
 
     # ------------------------------------------------------------------ bodies
     def _add_bodies(self, bodies, pos, vel, rho, kind, origin):
@@ -352,8 +400,7 @@ class FluidSolver:
         self._body_vel[sl] = velocities
         if ghosts is not None:
             self._gnor[self._body_id0 + sl.start:self._body_id0 + sl.stop] = ghosts
-        found = sc.set_body_motion(self.S, self.kind, self.ids, self.n, self._body_id0,
-                                   self._body_pos, self._body_vel)
+        found = self._place_bodies()
         if found != len(self._body_pos):
             self._fail("lost", f"{len(self._body_pos) - found} body particles left the domain")
         self._forces_valid = False
@@ -363,8 +410,7 @@ class FluidSolver:
         """Fluid forces on the bodies at the present state (for the loads at the start time);
         body_forces() then returns them until the next step."""
         self._ensure_forces()
-        sc.body_forces(self.A, self.kind, self.ids, self.n, self._body_id0, self.mass,
-                       self._body_force)
+        self._sum_body_forces()
 
     def body_forces(self, name: str) -> np.ndarray:
         """Fluid force on each particle of body `name` [n, 3] (N in 3-D, N per metre of depth
@@ -406,6 +452,7 @@ class FluidSolver:
         if not self._binned:
             self._bin(with_s0=False)
             self._binned = True
+        self._sync_host()
         res = self._interpolate(np.ascontiguousarray(points, dtype=float))
         return res[:, 2:5].copy(), res[:, 0].copy()
 
@@ -540,8 +587,7 @@ class FluidSolver:
         self._body_pos[sl, 0] += x0
         self._body_vel[sl] = 0.0
         self._body_vel[sl, 0] = (x1 - x0) / dt
-        sc.set_body_motion(self.S, self.kind, self.ids, self.n, self._body_id0,
-                           self._body_pos, self._body_vel)
+        self._place_bodies()
 
     def wavemaker_state(self) -> dict:
         """{'position': X(t) [m] (piston displacement from rest), 'velocity' [m/s], 'force':
@@ -602,6 +648,7 @@ class FluidSolver:
     # ------------------------------------------------------------------ checkpoints
     def save_state(self) -> dict:
         """Copies of everything a step changes, for coupling schemes that repeat a window."""
+        self._sync_host()
         n = self.n
         return {"n": n, "S": self.S[:n].copy(), "kind": self.kind[:n].copy(),
                 "ids": self.ids[:n].copy(), "tau": self.tau[:n].copy() if len(self.tau) > 1
@@ -629,6 +676,9 @@ class FluidSolver:
             self.S0[:n], self._verlet_left = token["verlet"]
         self._forces_valid = False
         self._binned = False
+        if self._gpu is not None:
+            self._gpu.upload(self.S, self.S0, self.kind, self.ids, n)
+            self._host_stale = False
 
     # ------------------------------------------------------------------ kernels
     def _warm_up(self):
@@ -637,6 +687,9 @@ class FluidSolver:
         n = self.n
         self.n = 0
         try:
+            if self._gpu is not None:
+                self._warm_up_cuda()
+                return
             self._bin(with_s0=True)
             self._interact()
             k = self.k
@@ -665,14 +718,34 @@ class FluidSolver:
         finally:
             self.n = n
 
+    def _warm_up_cuda(self):
+        """The CUDA path's kernels on zero particles, and the host's probe kernels."""
+        g = self._gpu
+        self._bin(with_s0=True)
+        g.interact(0)
+        g.predictor(0, 0.0)
+        g.corrector(0, 0.0)
+        g.verlet(0, 0.0, True)
+        g.dt_inputs(0)
+        if self.features.bodies:
+            g.set_body_motion(0, self._body_id0, self._body_pos, self._body_vel)
+            g.body_forces(0, self._body_id0, self._body_force)
+        if self._damping is not None:
+            g.damping(0, 0.0)
+        g.download(self.S, self.S0, self.kind, self.ids, self._cstart, 0)   # the cell starts
+        if any(kind == "wall_pressure" for _, kind, _ in self._probes):
+            self._wall_pressure(np.zeros((1, 3)))
+        self._interpolate(np.zeros((1, 3)))
+        self._host_stale = False
+
     def _bin(self, with_s0: bool):
         # Verlet keeps t^{n-1} in S0 from step to step: it moves with its particles
         with_s0 = with_s0 or self._verlet
-        kept, fl_rm, bd_rm, bad = self.k.bin_sort(
-            self.n, self.S, self.S0, with_s0, self.kind, self.ids, self.tau,
-            self.features.visc == sc.VISC_LAMINAR_SPS, self._cell, self._perm, self._counts,
-            self._cstart, self._cellid, self._scratch, self._iscratch, self.dmin, self.dmax,
-            self._icell, self._ng, self._lg, self._par, self._slabs, self._slab_work)
+        if self._gpu is not None:
+            kept, fl_rm, bd_rm, bad = self._gpu.bin(self.n, with_s0)
+            self._host_stale = True
+        else:
+            kept, fl_rm, bd_rm, bad = self._cpu_bin(with_s0)
         if bad:
             self._fail("nonfinite", f"{bad} particles have non-finite positions")
         self.n = kept
@@ -682,7 +755,17 @@ class FluidSolver:
             self._fail("lost", f"{self.lost_fluid} of {self.n_initial_fluid} fluid particles left the "
                 f"domain (limit {self._max_lost:.1%})")
 
+    def _cpu_bin(self, with_s0):
+        return self.k.bin_sort(
+            self.n, self.S, self.S0, with_s0, self.kind, self.ids, self.tau,
+            self.features.visc == sc.VISC_LAMINAR_SPS, self._cell, self._perm, self._counts,
+            self._cstart, self._cellid, self._scratch, self._iscratch, self.dmin, self.dmax,
+            self._icell, self._ng, self._lg, self._par, self._slabs, self._slab_work)
+
     def _interact(self):
+        if self._gpu is not None:
+            self._gpu.interact(self.n)
+            return
         self._update_walls()
         self.k.interact(self.n, self.threads, self.S, self.kind, self._cstart, self._ng,
                         self._lg, self.dmin, self._csize, self._par, self._slabs,
@@ -718,7 +801,8 @@ class FluidSolver:
         """CFL * min(sqrt(h/|a|max), h/(cs + h max|v_ab.r_ab|/(r^2+eta^2))), and 0.125 h^2/nu
         with laminar viscosity. Computes the forces at the current state (reused by step())."""
         self._ensure_forces()
-        a2, vd = sc.dt_inputs(self.A, self.kind, self.n)
+        a2, vd = (self._gpu.dt_inputs(self.n) if self._gpu is not None
+                  else sc.dt_inputs(self.A, self.kind, self.n))
         h = self.h
         if not (math.isfinite(a2) and math.isfinite(vd)):
             self._fail("nonfinite", "non-finite accelerations")
@@ -758,17 +842,17 @@ class FluidSolver:
         if self._verlet:
             # the step's forces are those at t^n, computed already (stable_dt, or above)
             if self.features.bodies:
-                sc.body_forces(self.A, self.kind, self.ids, self.n, self._body_id0, self.mass,
-                               self._body_force)
+                self._sum_body_forces()
             self._pending_dt = dt
             return
-        k = self.k
-        k.predictor(self.S, self.S0, self.A, self.kind, self.n, dt, self.rho0)
+        if self._gpu is not None:
+            self._gpu.predictor(self.n, dt)
+        else:
+            self.k.predictor(self.S, self.S0, self.A, self.kind, self.n, dt, self.rho0)
         self._bin(with_s0=True)
         self._interact()
         if self.features.bodies:   # before the binning below reorders the particles
-            sc.body_forces(self.A, self.kind, self.ids, self.n, self._body_id0, self.mass,
-                           self._body_force)
+            self._sum_body_forces()
         self._pending_dt = dt
 
     def finish_step(self) -> None:
@@ -780,8 +864,13 @@ class FluidSolver:
         if self._verlet:
             corrective = self._verlet_left == 0
             self._verlet_left = self._verlet_steps - 1 if corrective else self._verlet_left - 1
-            rmin, rmax, v2max, bad = sc.verlet(self.S, self.S0, self.A, self.kind, self.n, dt,
-                                               self.rho0, corrective)
+            if self._gpu is not None:
+                rmin, rmax, v2max, bad = self._gpu.verlet(self.n, dt, corrective)
+            else:
+                rmin, rmax, v2max, bad = sc.verlet(self.S, self.S0, self.A, self.kind, self.n,
+                                                   dt, self.rho0, corrective)
+        elif self._gpu is not None:
+            rmin, rmax, v2max, bad = self._gpu.corrector(self.n, dt)
         else:
             rmin, rmax, v2max, bad = k.corrector(self.S, self.S0, self.A, self.kind, self.n,
                                                  dt, self.rho0)
@@ -792,7 +881,10 @@ class FluidSolver:
         if self.features.bodies:   # where the bodies moved to over the step
             self._body_pos += dt * self._body_vel
         if self._damping is not None:
-            sc.apply_damping(self.S, self.kind, self.n, dt, self._damping)
+            if self._gpu is not None:
+                self._gpu.damping(self.n, dt)
+            else:
+                sc.apply_damping(self.S, self.kind, self.n, dt, self._damping)
         if self._relax is not None:
             self._relax_to_wave(dt, self.time + dt)
         self._forces_valid = False
@@ -825,6 +917,7 @@ class FluidSolver:
         return n
 
     def particle_counts(self) -> dict:
+        self._sync_host()
         nf = int((self.kind[:self.n] == sc.FLUID).sum())
         return {"fluid": nf, "boundary": self.n - nf - len(self._body_pos),
                 "body": len(self._body_pos), "lost": self.lost_fluid,
@@ -839,12 +932,14 @@ class FluidSolver:
 
     # fluid fields, public coordinates ((x, z) in 2-D), in the solver's current order
     def _pub(self, cols):
+        self._sync_host()
         sel = self.kind[:self.n] == sc.FLUID
         a = self.S[:self.n][sel][:, cols]
         return a[:, [0, 2]] if self.dim == 2 and a.ndim == 2 and a.shape[1] == 3 else a
 
     def wall_positions(self) -> np.ndarray:
         """Positions [n, 3] (internal coordinates) of the fixed boundary particles."""
+        self._sync_host()
         return self.S[:self.n][self.kind[:self.n] == sc.BOUND][:, :3].copy()
 
     def fluid_positions(self) -> np.ndarray:
@@ -858,6 +953,7 @@ class FluidSolver:
 
     def fluid_pressure(self) -> np.ndarray:
         """Tait pressure (from the density at the last binning)."""
+        self._sync_host()
         sel = self.kind[:self.n] == sc.FLUID
         return self._tait(self.S[:self.n, 6][sel])
 
@@ -871,6 +967,7 @@ class FluidSolver:
         2 moving wall (the wavemaker's piston), 3 body envelope) and the fields asked for:
         `velocity` [n, 3] (m/s), `pressure` [n] (Pa, Tait, from the density), `density`
         [n] (kg/m^3)."""
+        self._sync_host()
         n = self.n
         S, kind = self.S[:n], self.kind[:n]
         code = np.full(n, SNAPSHOT_KINDS["body"], np.int8)
@@ -905,6 +1002,7 @@ class FluidSolver:
         energy-conserving pair, so even without viscosity and diffusion the sum drifts a
         little (1-2 % of the wave's energy a period in the wave cell, docs/fluid.md); what a
         run loses beyond that is the scheme's dissipation (bench_wave_cell.py)."""
+        self._sync_host()
         n = self.n
         fluid = self.kind[:n] == sc.FLUID
         v = self.S[:n][fluid, 3:6]
@@ -992,6 +1090,7 @@ class FluidSolver:
         elevation [m] (highest point of the gauge line where the kernel fluid fraction is
         >= 0.5, linearly interpolated; NaN if dry). NaN pressure/velocity: no fluid there."""
         self._ensure_forces()  # makes the cell list current for the present positions
+        self._sync_host()
         out = {}
         for name, kind, pts in self._probes:
             if kind == "wall_pressure":

@@ -1,0 +1,757 @@
+"""The SPH step on an NVIDIA GPU through Numba's CUDA target (`fluid.device = "cuda"`).
+
+Owns the device copies of the particle arrays and the kernels that advance them: cell
+binning (a stable counting sort), the pair interaction, the symplectic and Verlet
+integrators, the time-step inputs, moving boundary particles and their force sums, and the
+damping zones. The solver (solver.py) keeps its host arrays as a mirror, refreshed only
+when something on the host reads them (probes, snapshots, checkpoints); what crosses each
+step is what the coupling needs (body motion in, body forces out) and a few counters.
+
+The physics is written once: the pair terms are physics.py's functions, compiled here as
+device functions from their Python source (`py_func`), and each scene compiles only the
+branches of its features (closure constants, as scheme.py does on the CPU).
+
+On the GPU each thread gathers one particle's terms from all of its neighbours (each pair
+is evaluated from both sides, with no atomics and no colouring): the sums are the CPU's
+up to the order of addition, so the two paths agree to round-off per evaluation
+(tests/fluid/test_cuda.py runs this under Numba's CUDA simulator and compares).
+
+Without numba-cuda installed the module imports nothing from it and `available()` says
+why; the solver turns that into a CaseError naming fluid.device.
+"""
+from __future__ import annotations
+
+import math
+import os
+from functools import lru_cache
+
+import numpy as np
+
+from . import physics as ph
+from .scheme import (BODY, DDT_FOURTAKAS, DDT_MOLTENI, FLUID, P_ALPHA_H_CS, P_B, P_BFAC,
+                     P_CGRAD, P_ETA2, P_FOUR_H2, P_FOUR_NU, P_GX, P_GY, P_GZ, P_HCONST,
+                     P_HYD, P_INV_H, P_KH_CS, P_MASS, P_RHO0, REACH, VISC_ARTIFICIAL,
+                     VISC_LAMINAR_SPS)
+
+try:   # an optional extra: pip install -e '.[gpu]'
+    from numba import cuda
+    _IMPORT_ERROR = None
+except Exception as e:   # numba-cuda absent, or its runtime library missing
+    cuda = None
+    _IMPORT_ERROR = f"{type(e).__name__}: {e}"
+
+THREADS = 128          # threads per block
+# numba-cuda's on-disk cache was not tried on a GPU here with these kernels (closures over
+# feature constants, calling device functions): off by default, so that a first GPU run
+# cannot fail on it; COSIM_CUDA_CACHE=1 turns it on. Compile time is reported apart
+# (FluidSolver.compile_seconds) either way.
+CACHE = os.environ.get("COSIM_CUDA_CACHE", "0") not in ("", "0")
+SCAN_CHUNKS = 4096     # the cell-count scan: chunks summed in parallel, then one pass over them
+
+
+def simulated() -> bool:
+    return os.environ.get("NUMBA_ENABLE_CUDASIM", "0") not in ("", "0")
+
+
+def available() -> str | None:
+    """None when the CUDA path can run here (a GPU, or Numba's simulator), else why not."""
+    if cuda is None:
+        return ("numba-cuda is not installed (pip install -e '.[gpu]'; " + _IMPORT_ERROR + ")")
+    if simulated():
+        return None
+    try:
+        if cuda.is_available():
+            return None
+    except Exception as e:  # a driver that fails to load
+        return f"no usable CUDA driver ({type(e).__name__}: {e})"
+    return ("no CUDA GPU is visible (set NUMBA_ENABLE_CUDASIM=1 to run the CUDA path under "
+            "Numba's simulator, slowly)")
+
+
+def _blocks(n: int) -> int:
+    return max(1, (n + THREADS - 1) // THREADS)
+
+
+@lru_cache(maxsize=None)
+def _device_terms():
+    """physics.py's pair terms as CUDA device functions, from the same Python source."""
+    dev = cuda.jit(device=True)
+    return (dev(ph.wendland_t3.py_func), dev(ph.tait_pressure.py_func),
+            dev(ph.density_rate.py_func), dev(ph.diffusion_molteni.py_func),
+            dev(ph.diffusion_fourtakas.py_func), dev(ph.pressure_gradient.py_func),
+            dev(ph.artificial_viscosity.py_func), dev(ph.laminar_viscosity.py_func))
+
+
+@lru_cache(maxsize=None)
+def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
+    """The gather kernel for one feature set: thread a sums a's terms over its neighbours."""
+    (wendland_t3, _, density_rate, diffusion_molteni, diffusion_fourtakas, pressure_gradient,
+     artificial_viscosity, laminar_viscosity) = _device_terms()
+    TWO_D = dim == 2
+    VISC, DDT = visc, ddt
+    PX, PY, PZ = bool(px), bool(py), bool(pz)
+    BODIES, BODY_DYNAMIC = bool(bodies), bool(body_dynamic)
+    R = REACH
+    RY = 0 if TWO_D else REACH   # 2-D runs in the x-z plane: one cell along y
+
+    @cuda.jit(cache=CACHE)
+    def interact(n, S, irho, kind, cstart, ng, lg, dmin, icell, par, A):
+        a = cuda.grid(1)
+        if a >= n:
+            return
+        nx = ng[0]
+        ny = ng[1]
+        nz = ng[2]
+        gx = par[P_GX]
+        gy = par[P_GY]
+        gz = par[P_GZ]
+        inv_h = par[P_INV_H]
+        four_h2 = par[P_FOUR_H2]
+        eta2 = par[P_ETA2]
+        ah2 = 2.0 * par[P_ALPHA_H_CS]
+        four_nu = par[P_FOUR_NU]
+        khcs = par[P_KH_CS]
+        hyd = par[P_HYD]
+        bfac = par[P_BFAC]
+        rho0 = par[P_RHO0]
+        hconst = par[P_HCONST]
+        ka = kind[a]
+        fluid_a = ka == FLUID
+        body_a = BODIES and ka == BODY
+        xa = S[a, 0]
+        ya = S[a, 1]
+        za = S[a, 2]
+        vxa = S[a, 3]
+        vya = S[a, 4]
+        vza = S[a, 5]
+        rhoa = S[a, 6]
+        pa = S[a, 7]
+        inv_rhoa = irho[a]
+        pa_dyn = pa
+        if BODY_DYNAMIC:
+            phy = rho0 * (gx * xa + gy * ya + gz * za) - hconst
+            pa_dyn = pa - (phy if phy > 0.0 else 0.0)
+        cxa = min(int((xa - dmin[0]) * icell[0]), nx - 1)
+        cya = min(int((ya - dmin[1]) * icell[1]), ny - 1)
+        cza = min(int((za - dmin[2]) * icell[2]), nz - 1)
+        dra = 0.0
+        vdta = 0.0
+        axa = 0.0
+        aya = 0.0
+        aza = 0.0
+        for oz in range(-R, R + 1):
+            cz = cza + oz
+            shz = 0.0
+            if cz < 0 or cz >= nz:
+                if not PZ:
+                    continue
+                shz = lg[2] if cz < 0 else -lg[2]
+                cz = cz % nz
+            for oy in range(-RY, RY + 1):
+                cy = cya + oy
+                shy = 0.0
+                if cy < 0 or cy >= ny:
+                    if not PY:
+                        continue
+                    shy = lg[1] if cy < 0 else -lg[1]
+                    cy = cy % ny
+                row = (cz * ny + cy) * nx
+                for ox in range(-R, R + 1):
+                    cx = cxa + ox
+                    shx = 0.0
+                    if cx < 0 or cx >= nx:
+                        if not PX:
+                            continue
+                        shx = lg[0] if cx < 0 else -lg[0]
+                        cx = cx % nx
+                    xi = xa + shx
+                    yi = ya + shy
+                    zi = za + shz
+                    for b in range(cstart[row + cx], cstart[row + cx + 1]):
+                        if b == a:
+                            continue
+                        kb = kind[b]
+                        fluid_b = kb == FLUID
+                        if not (fluid_a or fluid_b):
+                            continue   # walls and bodies do not interact
+                        ddx = xi - S[b, 0]
+                        ddy = yi - S[b, 1]
+                        ddz = zi - S[b, 2]
+                        r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                        if r2 >= four_h2:
+                            continue
+                        t3 = wendland_t3(math.sqrt(r2) * inv_h)
+                        grx = t3 * ddx
+                        gry = t3 * ddy
+                        grz = t3 * ddz
+                        rdotgw = t3 * r2
+                        dvx = vxa - S[b, 3]
+                        dvy = vya - S[b, 4]
+                        dvz = vza - S[b, 5]
+                        rhob = S[b, 6]
+                        pb = S[b, 7]
+                        inv_rhob = irho[b]
+                        r2e = r2 + eta2
+                        rho_sum = rhoa + rhob
+                        d_inv = 1.0 / (r2e * rho_sum)
+                        inv_r2e = d_inv * rho_sum
+                        inv_rho_sum = d_inv * r2e
+                        vdotr = dvx * ddx + dvy * ddy + dvz * ddz
+                        vdotgw = dvx * grx + dvy * gry + dvz * grz
+                        both = fluid_a and fluid_b
+                        dd = 0.0
+                        if DDT == DDT_MOLTENI:
+                            if both:
+                                dd = diffusion_molteni(khcs, rhoa, rhob, rdotgw, inv_r2e)
+                        elif DDT == DDT_FOURTAKAS:
+                            if both:
+                                dd = diffusion_fourtakas(khcs, rhoa, rhob, rdotgw, inv_r2e,
+                                                         -hyd * (gx * ddx + gy * ddy
+                                                                 + gz * ddz))
+                        dra += density_rate(rhoa, vdotgw, dd, inv_rhob)
+                        w = abs(vdotr) * inv_r2e
+                        if w > vdta:
+                            vdta = w
+                        if not (fluid_a or body_a):
+                            continue   # a wall particle sums its density rate only
+                        vf = 1.0 if both else bfac
+                        pv = 0.0
+                        if VISC == VISC_ARTIFICIAL:
+                            pv = vf * artificial_viscosity(ah2, vdotr, inv_r2e, inv_rho_sum)
+                        pf = pressure_gradient(pa, pb, inv_rhoa, inv_rhob) + pv
+                        if BODY_DYNAMIC and body_a:
+                            # the body's side: the pressures less the still water's
+                            phy = rho0 * (gx * S[b, 0] + gy * S[b, 1] + gz * S[b, 2]) - hconst
+                            pb_dyn = pb - (phy if phy > 0.0 else 0.0)
+                            pf = pressure_gradient(pa_dyn, pb_dyn, inv_rhoa, inv_rhob) + pv
+                        axa += pf * grx
+                        aya += pf * gry
+                        aza += pf * grz
+                        if VISC != VISC_ARTIFICIAL:
+                            lv = vf * laminar_viscosity(four_nu, rdotgw, inv_r2e, inv_rho_sum)
+                            axa += lv * dvx
+                            aya += lv * dvy
+                            aza += lv * dvz
+        k_pair = par[P_MASS] * par[P_CGRAD]
+        if fluid_a:
+            A[a, 0] = k_pair * axa + gx
+            A[a, 1] = k_pair * aya + gy
+            A[a, 2] = k_pair * aza + gz
+        else:
+            A[a, 0] = k_pair * axa
+            A[a, 1] = k_pair * aya
+            A[a, 2] = k_pair * aza
+        A[a, 3] = k_pair * dra
+        A[a, 4] = vdta
+
+    return interact
+
+
+@lru_cache(maxsize=None)
+def _binning(px, py, pz):
+    """The stable counting sort's kernels (the CPU's bin_sort, step by step)."""
+    PX, PY, PZ = bool(px), bool(py), bool(pz)
+    tait_pressure = _device_terms()[1]
+
+    @cuda.jit(cache=CACHE)
+    def zero(arr, m):
+        i = cuda.grid(1)
+        if i < m:
+            arr[i] = 0
+
+    @cuda.jit(cache=CACHE)
+    def cells(n, S, dmin, dmax, icell, ng, lg, cell, counts, flags):
+        """Wrap periodic axes, find each particle's cell (ncells: outside, or not finite)."""
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        nx = ng[0]
+        ny = ng[1]
+        nz = ng[2]
+        ncells = nx * ny * nz
+        x = S[i, 0]
+        y = S[i, 1]
+        z = S[i, 2]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            cell[i] = ncells
+            cuda.atomic.add(counts, ncells, 1)
+            cuda.atomic.add(flags, 0, 1)
+            return
+        if PX:
+            x = dmin[0] + (x - dmin[0]) % lg[0]
+            S[i, 0] = x
+        if PY:
+            y = dmin[1] + (y - dmin[1]) % lg[1]
+            S[i, 1] = y
+        if PZ:
+            z = dmin[2] + (z - dmin[2]) % lg[2]
+            S[i, 2] = z
+        if (x < dmin[0] or x > dmax[0] or y < dmin[1] or y > dmax[1]
+                or z < dmin[2] or z > dmax[2]):
+            cell[i] = ncells
+            cuda.atomic.add(counts, ncells, 1)
+            return
+        ix = min(int((x - dmin[0]) * icell[0]), nx - 1)
+        iy = min(int((y - dmin[1]) * icell[1]), ny - 1)
+        iz = min(int((z - dmin[2]) * icell[2]), nz - 1)
+        c = ix + nx * (iy + ny * iz)
+        cell[i] = c
+        cuda.atomic.add(counts, c, 1)
+
+    @cuda.jit(cache=CACHE)
+    def chunk_sums(counts, m, chunk, sums):
+        t = cuda.grid(1)
+        if t * chunk >= m:
+            if t < sums.shape[0]:
+                sums[t] = 0
+            return
+        s = 0
+        for c in range(t * chunk, min(m, (t + 1) * chunk)):
+            s += counts[c]
+        sums[t] = s
+
+    @cuda.jit(cache=CACHE)
+    def scan_sums(sums, nchunks):
+        # one thread: a few thousand additions, against a step of milliseconds
+        if cuda.grid(1) == 0:
+            acc = 0
+            for t in range(nchunks):
+                s = sums[t]
+                sums[t] = acc
+                acc += s
+
+    @cuda.jit(cache=CACHE)
+    def chunk_scan(counts, m, chunk, sums, cstart, fill):
+        """cstart[c] = particles in cells before c; fill[c] = cstart[c] (the scatter's slots)."""
+        t = cuda.grid(1)
+        if t * chunk >= m:
+            return
+        acc = sums[t]
+        for c in range(t * chunk, min(m, (t + 1) * chunk)):
+            cstart[c] = acc
+            fill[c] = acc
+            acc += counts[c]
+        if (t + 1) * chunk >= m:
+            cstart[m] = acc
+
+    @cuda.jit(cache=CACHE)
+    def scatter(n, cell, fill, perm):
+        i = cuda.grid(1)
+        if i < n:
+            perm[cuda.atomic.add(fill, cell[i], 1)] = i
+
+    @cuda.jit(cache=CACHE)
+    def order_cells(m, cstart, perm):
+        """The atomics fill a cell in any order: sort each cell's (few) entries by index, so
+        the order is the CPU's stable counting sort's, run after run."""
+        c = cuda.grid(1)
+        if c >= m:
+            return
+        lo = cstart[c]
+        hi = cstart[c + 1]
+        for k in range(lo + 1, hi):
+            v = perm[k]
+            j = k - 1
+            while j >= lo and perm[j] > v:
+                perm[j + 1] = perm[j]
+                j -= 1
+            perm[j + 1] = v
+
+    @cuda.jit(cache=CACHE)
+    def removed(n, kept, perm, kind, flags):
+        k = cuda.grid(1) + kept
+        if k < n:
+            if kind[perm[k]] == FLUID:
+                cuda.atomic.add(flags, 1, 1)
+            else:
+                cuda.atomic.add(flags, 2, 1)
+
+    @cuda.jit(cache=CACHE)
+    def reorder(kept, perm, S, S0, kind, ids, with_s0, So, S0o, kindo, idso, irho, rho0,
+                b_tait):
+        """Gather every per-particle array into cell order (into the spare buffers), with
+        the pressure from the equation of state and 1/rho for the pair loop."""
+        k = cuda.grid(1)
+        if k >= kept:
+            return
+        p = perm[k]
+        for j in range(7):
+            So[k, j] = S[p, j]
+        So[k, 7] = tait_pressure(S[p, 6], rho0, b_tait)
+        irho[k] = 1.0 / S[p, 6]
+        if with_s0:
+            for j in range(7):
+                S0o[k, j] = S0[p, j]
+        kindo[k] = kind[p]
+        idso[k] = ids[p]
+
+    return zero, cells, chunk_sums, scan_sums, chunk_scan, scatter, order_cells, removed, reorder
+
+
+@lru_cache(maxsize=None)
+def _step_kernels():
+    """Integrators, time-step inputs, bodies and damping: one thread per particle, the
+    reductions (density range, speed, non-finite count) by atomics."""
+
+    @cuda.jit(cache=CACHE)
+    def predictor(S, S0, A, kind, n, dt, rho0):
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        h = 0.5 * dt
+        for k in range(7):
+            S0[i, k] = S[i, k]
+        rho = S[i, 6] + h * A[i, 3]
+        if kind[i] == FLUID:
+            for k in range(3):
+                S[i, k] += h * S[i, 3 + k]
+                S[i, 3 + k] += h * A[i, k]
+            S[i, 6] = rho
+        else:
+            S[i, 6] = rho if rho > rho0 else rho0
+            if kind[i] == BODY:
+                for k in range(3):
+                    S[i, k] += h * S[i, 3 + k]
+
+    @cuda.jit(device=True)
+    def _reduce(red, bad, rho, v2, ok):
+        if not ok:
+            cuda.atomic.add(bad, 0, 1)
+            return
+        cuda.atomic.min(red, 0, rho)
+        cuda.atomic.max(red, 1, rho)
+        cuda.atomic.max(red, 2, v2)
+
+    @cuda.jit(cache=CACHE)
+    def corrector(S, S0, A, kind, n, dt, rho0, red, bad):
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        eps = -(A[i, 3] / S[i, 6]) * dt
+        rho = S0[i, 6] * (2.0 - eps) / (2.0 + eps)
+        if kind[i] == FLUID:
+            v2 = 0.0
+            for k in range(3):
+                v1 = S0[i, 3 + k] + dt * A[i, k]
+                S[i, k] = S0[i, k] + 0.5 * dt * (S0[i, 3 + k] + v1)
+                S[i, 3 + k] = v1
+                v2 += v1 * v1
+            S[i, 6] = rho
+            _reduce(red, bad, rho, v2, math.isfinite(v2) and math.isfinite(rho)
+                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2]))
+        else:
+            if not math.isfinite(rho):
+                cuda.atomic.add(bad, 0, 1)
+            S[i, 6] = rho if rho > rho0 else rho0
+            if kind[i] == BODY:
+                for k in range(3):
+                    S[i, k] = S0[i, k] + dt * S0[i, 3 + k]
+
+    @cuda.jit(cache=CACHE)
+    def verlet(S, S0, A, kind, n, dt, rho0, corrective, red, bad):
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        half_dt2 = 0.5 * dt * dt
+        rho_n = S[i, 6]
+        if corrective:
+            rho = rho_n + dt * A[i, 3]
+        else:
+            rho = S0[i, 6] + 2.0 * dt * A[i, 3]
+        S0[i, 6] = rho_n
+        if kind[i] == FLUID:
+            v2 = 0.0
+            for k in range(3):
+                v_n = S[i, 3 + k]
+                if corrective:
+                    v1 = v_n + dt * A[i, k]
+                else:
+                    v1 = S0[i, 3 + k] + 2.0 * dt * A[i, k]
+                S0[i, 3 + k] = v_n
+                S[i, k] += dt * v_n + half_dt2 * A[i, k]
+                S[i, 3 + k] = v1
+                v2 += v1 * v1
+            S[i, 6] = rho
+            _reduce(red, bad, rho, v2, math.isfinite(v2) and math.isfinite(rho)
+                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2]))
+        else:
+            if not math.isfinite(rho):
+                cuda.atomic.add(bad, 0, 1)
+            S[i, 6] = rho if rho > rho0 else rho0
+            for k in range(3):
+                S0[i, 3 + k] = S[i, 3 + k]
+            if kind[i] == BODY:
+                for k in range(3):
+                    S[i, k] += dt * S[i, 3 + k]
+
+    @cuda.jit(cache=CACHE)
+    def dt_inputs(A, kind, n, red, bad):
+        """red[0] = max |a|^2 over fluid, red[1] = max viscdt; bad counts non-finite |a|^2."""
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        cuda.atomic.max(red, 1, A[i, 4])
+        if kind[i] == FLUID:
+            s = A[i, 0] * A[i, 0] + A[i, 1] * A[i, 1] + A[i, 2] * A[i, 2]
+            if math.isfinite(s):
+                cuda.atomic.max(red, 0, s)
+            else:
+                cuda.atomic.add(bad, 0, 1)
+
+    @cuda.jit(cache=CACHE)
+    def set_body_motion(S, kind, ids, n, id0, pos, vel, found):
+        k = cuda.grid(1)
+        if k < n and kind[k] == BODY:
+            j = ids[k] - id0
+            for c in range(3):
+                S[k, c] = pos[j, c]
+                S[k, 3 + c] = vel[j, c]
+            cuda.atomic.add(found, 0, 1)
+
+    @cuda.jit(cache=CACHE)
+    def body_forces(A, kind, ids, n, id0, m, out, found):
+        k = cuda.grid(1)
+        if k < n and kind[k] == BODY:
+            j = ids[k] - id0
+            for c in range(3):
+                out[j, c] = m * A[k, c]
+            cuda.atomic.add(found, 0, 1)
+
+    @cuda.jit(cache=CACHE)
+    def damping(S, kind, n, dt, zones):
+        i = cuda.grid(1)
+        if i >= n or kind[i] != FLUID:
+            return
+        for z in range(zones.shape[0]):
+            ax = int(zones[z, 0])
+            x0 = zones[z, 1]
+            f = (S[i, ax] - x0) / (zones[z, 2] - x0)
+            if f <= 0.0:
+                continue
+            if f > 1.0:
+                f = 1.0
+            r = 1.0 - dt * zones[z, 3] * f * f
+            if r < 0.0:
+                r = 0.0
+            S[i, 3] *= r
+            S[i, 4] *= r
+            S[i, 5] *= r
+
+    return predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping
+
+
+class CudaStep:
+    """Device arrays of one solver and the calls of its step, each the GPU twin of a CPU
+    kernel in scheme.py (same arguments where it makes sense, same results)."""
+
+    def __init__(self, features, n, ncells, par, dmin, dmax, icell, ng, lg, periodic,
+                 n_bodies, damping_zones):
+        if features.visc == VISC_LAMINAR_SPS or features.shift:
+            raise ValueError("laminar_sps and shifting have no CUDA kernels")
+        px, py, pz = (bool(p) for p in periodic)
+        self.features = features
+        self._interact = _interaction(features.dim, features.visc, features.ddt, px, py, pz,
+                                      features.bodies, features.body_dynamic)
+        self._bin = _binning(px, py, pz)
+        (self._predictor, self._corrector, self._verlet, self._dt_inputs,
+         self._set_body_motion, self._body_forces, self._damping) = _step_kernels()
+        self.ncells = int(ncells)
+        self.rho0 = float(par[P_RHO0])
+        self.b_tait = float(par[P_B])
+        self.mass = float(par[P_MASS])
+        todev = cuda.to_device
+        self.par = todev(np.ascontiguousarray(par, float))
+        self.dmin, self.dmax = todev(np.asarray(dmin, float)), todev(np.asarray(dmax, float))
+        self.icell, self.lg = todev(np.asarray(icell, float)), todev(np.asarray(lg, float))
+        self.ng = todev(np.asarray(ng, np.int64))
+        self.S = cuda.device_array((n, 8))
+        self.S0 = cuda.device_array((n, 7))
+        self.A = cuda.device_array((n, 5))
+        self.kind = cuda.device_array(n, np.int8)
+        self.ids = cuda.device_array(n, np.int64)
+        # the spare buffers the binning gathers into (then swapped with the live ones)
+        self._So = cuda.device_array((n, 8))
+        self._S0o = cuda.device_array((n, 7))
+        self._kindo = cuda.device_array(n, np.int8)
+        self._idso = cuda.device_array(n, np.int64)
+        self.irho = cuda.device_array(n)
+        self.cell = cuda.device_array(n, np.int64)
+        self.perm = cuda.device_array(n, np.int64)
+        m = self.ncells + 1                       # the cells and the "removed" bin
+        self.counts = cuda.device_array(m, np.int64)
+        self.fill = cuda.device_array(m, np.int64)
+        self.cstart = cuda.device_array(m + 1, np.int64)
+        self._chunk = max(1, -(-m // SCAN_CHUNKS))
+        self._nchunks = -(-m // self._chunk)
+        self._sums = cuda.device_array(self._nchunks, np.int64)
+        self.flags = cuda.device_array(3, np.int64)
+        self.red = cuda.device_array(3)
+        self.bad = cuda.device_array(1, np.int64)
+        self.found = cuda.device_array(1, np.int64)
+        self.body_pos = cuda.device_array((max(n_bodies, 1), 3))
+        self.body_vel = cuda.device_array((max(n_bodies, 1), 3))
+        self.body_force = cuda.device_array((max(n_bodies, 1), 3))
+        self.zones = None if damping_zones is None else todev(np.asarray(damping_zones, float))
+
+    # -------------------------------------------------------------- host <-> device
+    def upload(self, S, S0, kind, ids, n):
+        for dst, src in ((self.S, S), (self.S0, S0), (self.kind, kind), (self.ids, ids)):
+            dst[:n].copy_to_device(np.ascontiguousarray(src[:n]))
+
+    def download(self, S, S0, kind, ids, cstart, n):
+        """The particle arrays into the host mirrors (and the cell starts, for the host's
+        probes)."""
+        if n:
+            S[:n] = self.S[:n].copy_to_host()
+            S0[:n] = self.S0[:n].copy_to_host()
+            kind[:n] = self.kind[:n].copy_to_host()
+            ids[:n] = self.ids[:n].copy_to_host()
+        cstart[:self.ncells + 2] = self.cstart.copy_to_host()
+
+    def forces(self, n):
+        """A [n, 5] on the host (tests and diagnostics)."""
+        return self.A[:n].copy_to_host()
+
+    # -------------------------------------------------------------- the step's parts
+    def bin(self, n, with_s0):
+        """The CPU's bin_sort: returns (n_kept, fluid_removed, boundary_removed, non_finite)."""
+        zero, cells, chunk_sums, scan_sums, chunk_scan, scatter, order_cells, removed, \
+            reorder = self._bin
+        m = self.ncells + 1
+        zero[_blocks(m), THREADS](self.counts, m)
+        zero[1, THREADS](self.flags, 3)
+        cells[_blocks(n), THREADS](n, self.S, self.dmin, self.dmax, self.icell, self.ng,
+                                   self.lg, self.cell, self.counts, self.flags)
+        chunk_sums[_blocks(self._nchunks), THREADS](self.counts, m, self._chunk, self._sums)
+        scan_sums[1, 1](self._sums, self._nchunks)
+        chunk_scan[_blocks(self._nchunks), THREADS](self.counts, m, self._chunk, self._sums,
+                                                    self.cstart, self.fill)
+        scatter[_blocks(n), THREADS](n, self.cell, self.fill, self.perm)
+        order_cells[_blocks(m), THREADS](m, self.cstart, self.perm)
+        kept = int(self.cstart[self.ncells:self.ncells + 1].copy_to_host()[0])
+        # launched even with nothing to do, so that the warm-up compiles them
+        removed[_blocks(n - kept), THREADS](n, kept, self.perm, self.kind, self.flags)
+        reorder[_blocks(kept), THREADS](kept, self.perm, self.S, self.S0, self.kind,
+                                        self.ids, bool(with_s0), self._So, self._S0o,
+                                        self._kindo, self._idso, self.irho, self.rho0,
+                                        self.b_tait)
+        self.S, self._So = self._So, self.S
+        self.kind, self._kindo = self._kindo, self.kind
+        self.ids, self._idso = self._idso, self.ids
+        if with_s0:
+            self.S0, self._S0o = self._S0o, self.S0
+        flags = self.flags.copy_to_host()
+        return kept, int(flags[1]), int(flags[2]), int(flags[0])
+
+    def interact(self, n):
+        self._interact[_blocks(n), THREADS](n, self.S, self.irho, self.kind, self.cstart,
+                                            self.ng, self.lg, self.dmin, self.icell, self.par,
+                                            self.A)
+
+    def predictor(self, n, dt):
+        self._predictor[_blocks(n), THREADS](self.S, self.S0, self.A, self.kind, n, dt,
+                                             self.rho0)
+
+    def _reset_reductions(self):
+        self.red.copy_to_device(np.array([np.inf, -np.inf, 0.0]))
+        self.bad.copy_to_device(np.zeros(1, np.int64))
+
+    def _reductions(self):
+        r = self.red.copy_to_host()
+        return float(r[0]), float(r[1]), float(r[2]), int(self.bad.copy_to_host()[0])
+
+    def corrector(self, n, dt):
+        """(fluid rho min, fluid rho max, max fluid speed^2, non-finite count), as the CPU's."""
+        self._reset_reductions()
+        self._corrector[_blocks(n), THREADS](self.S, self.S0, self.A, self.kind, n, dt,
+                                             self.rho0, self.red, self.bad)
+        return self._reductions()
+
+    def verlet(self, n, dt, corrective):
+        self._reset_reductions()
+        self._verlet[_blocks(n), THREADS](self.S, self.S0, self.A, self.kind, n, dt, self.rho0,
+                                          bool(corrective), self.red, self.bad)
+        return self._reductions()
+
+    def dt_inputs(self, n):
+        """(max |a|^2 over fluid, max viscdt): NaN for |a|^2 when one is not finite."""
+        self.red.copy_to_device(np.zeros(3))
+        self.bad.copy_to_device(np.zeros(1, np.int64))
+        self._dt_inputs[_blocks(n), THREADS](self.A, self.kind, n, self.red, self.bad)
+        r = self.red.copy_to_host()
+        a2 = math.nan if self.bad.copy_to_host()[0] else float(r[0])
+        return a2, float(r[1])
+
+    def set_body_motion(self, n, id0, pos, vel):
+        """Returns the number of body particles found (as the CPU kernel)."""
+        self.body_pos.copy_to_device(np.ascontiguousarray(pos, float))
+        self.body_vel.copy_to_device(np.ascontiguousarray(vel, float))
+        self.found.copy_to_device(np.zeros(1, np.int64))
+        self._set_body_motion[_blocks(n), THREADS](self.S, self.kind, self.ids, n, id0,
+                                                   self.body_pos, self.body_vel, self.found)
+        return int(self.found.copy_to_host()[0])
+
+    def body_forces(self, n, id0, out):
+        self.found.copy_to_device(np.zeros(1, np.int64))
+        self._body_forces[_blocks(n), THREADS](self.A, self.kind, self.ids, n, id0, self.mass,
+                                               self.body_force, self.found)
+        out[:] = self.body_force[:len(out)].copy_to_host()
+        return int(self.found.copy_to_host()[0])
+
+    def damping(self, n, dt):
+        self._damping[_blocks(n), THREADS](self.S, self.kind, n, dt, self.zones)
+
+    def synchronize(self):
+        cuda.synchronize()
+
+
+def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
+    """Compile every kernel of one feature set to PTX for compute capability cc, with the
+    argument types CudaStep launches them with; needs no GPU (numba-cuda's NVVM, from the
+    nvidia-cuda-nvcc-cu12 and nvidia-cuda-nvrtc-cu12 wheels) and not the simulator.
+    Returns {kernel: PTX size in bytes}; raises what the compiler raises."""
+    from numba import types as nt
+    i8, f8, b1 = nt.int64, nt.float64, nt.boolean
+    v_f8, m_f8 = nt.Array(f8, 1, "C"), nt.Array(f8, 2, "C")
+    v_i8, v_k = nt.Array(i8, 1, "C"), nt.Array(nt.int8, 1, "C")
+    px, py, pz = (bool(p) for p in periodic)
+    interact = _interaction(features.dim, features.visc, features.ddt, px, py, pz,
+                            features.bodies, features.body_dynamic)
+    zero, cells, chunk_sums, scan_sums, chunk_scan, scatter, order_cells, removed, reorder = \
+        _binning(px, py, pz)
+    predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping = \
+        _step_kernels()
+    sigs = {
+        "interact": (interact, (i8, m_f8, v_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, m_f8)),
+        "zero": (zero, (v_i8, i8)),
+        "cells": (cells, (i8, m_f8, v_f8, v_f8, v_f8, v_i8, v_f8, v_i8, v_i8, v_i8)),
+        "chunk_sums": (chunk_sums, (v_i8, i8, i8, v_i8)),
+        "scan_sums": (scan_sums, (v_i8, i8)),
+        "chunk_scan": (chunk_scan, (v_i8, i8, i8, v_i8, v_i8, v_i8)),
+        "scatter": (scatter, (i8, v_i8, v_i8, v_i8)),
+        "order_cells": (order_cells, (i8, v_i8, v_i8)),
+        "removed": (removed, (i8, i8, v_i8, v_k, v_i8)),
+        "reorder": (reorder, (i8, v_i8, m_f8, m_f8, v_k, v_i8, b1, m_f8, m_f8, v_k, v_i8,
+                              v_f8, f8, f8)),
+        "predictor": (predictor, (m_f8, m_f8, m_f8, v_k, i8, f8, f8)),
+        "corrector": (corrector, (m_f8, m_f8, m_f8, v_k, i8, f8, f8, v_f8, v_i8)),
+        "verlet": (verlet, (m_f8, m_f8, m_f8, v_k, i8, f8, f8, b1, v_f8, v_i8)),
+        "dt_inputs": (dt_inputs, (m_f8, v_k, i8, v_f8, v_i8)),
+        "set_body_motion": (set_body_motion, (m_f8, v_k, v_i8, i8, i8, m_f8, m_f8, v_i8)),
+        "body_forces": (body_forces, (m_f8, v_k, v_i8, i8, i8, f8, m_f8, v_i8)),
+        "damping": (damping, (m_f8, v_k, i8, f8, m_f8)),
+    }
+    # numba-cuda asks the current device for its compute capability when a kernel calls a
+    # device function; with no GPU there is none, so the check answers for it
+    from unittest import mock
+    from numba.cuda import dispatcher
+
+    class _Device:
+        compute_capability = tuple(cc)
+
+    out = {}
+    with mock.patch.object(dispatcher, "get_current_device", lambda: _Device()):
+        for name, (kernel, args) in sigs.items():
+            ptx, _ = cuda.compile_ptx(kernel.py_func, nt.void(*args), cc=cc)
+            out[name] = len(ptx)
+    return out

@@ -1,0 +1,185 @@
+"""Run small scenes on the CPU and on the CUDA path side by side, step for step, and print
+how far apart they are (JSON). Run by tests/fluid/test_cuda.py in a subprocess with
+NUMBA_ENABLE_CUDASIM=1 (Numba's CUDA simulator: every kernel runs as Python threads, so the
+scenes are a few hundred particles and a few steps); on a GPU it runs the same way without
+the simulator (python -m tests.fluid.cuda_scenes)."""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from fluid_node.sph import FluidDivergence, FluidSolver
+from tests.fluid.cases import dam_break_2d, dam_break_3d
+from tests.fluid.test_periodic import box
+from tests.fluid.test_wavemaker import flume
+
+
+def _by_id(s):
+    snap = s.snapshot(fields=("velocity", "density"))
+    order = np.argsort(s.ids[:s.n])
+    return {k: snap[k][order] for k in ("position", "velocity", "density")}, s.ids[:s.n].copy()
+
+
+def _gap(a, b):
+    """Largest difference over the field's largest magnitude (0 if both are zero)."""
+    scale = max(float(np.abs(a).max()), float(np.abs(b).max()), 1e-300)
+    return float(np.abs(a - b).max()) / scale
+
+
+def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=False):
+    """Step a CPU and a CUDA solver of the same section with the CPU's dt; returns the
+    largest relative gaps over the steps, per field, and whether the cell order matched."""
+    kw = dict(bodies=bodies, body_pressure=body_pressure) if bodies else {}
+    cpu = FluidSolver(dict(sec, threads=1), **kw)
+    gpu = FluidSolver(dict(sec, threads=1, device="cuda"), **kw)
+    gaps = {"position": 0.0, "velocity": 0.0, "density": 0.0, "acceleration": 0.0, "dt": 0.0}
+    same_order = True
+    for k in range(steps):
+        if move is not None:
+            for s in (cpu, gpu):
+                move(s, k)
+        dt, dt_g = cpu.stable_dt(), gpu.stable_dt()
+        gaps["dt"] = max(gaps["dt"], abs(dt - dt_g) / dt)
+        gpu._sync_host()   # its ids in the device's present order
+        oc, og = np.argsort(cpu.ids[:cpu.n]), np.argsort(gpu.ids[:gpu.n])
+        gaps["acceleration"] = max(gaps["acceleration"],
+                                   _gap(cpu.A[:cpu.n][oc, :4], gpu._gpu.forces(gpu.n)[og, :4]))
+        cpu.step(dt)
+        gpu.step(dt)
+        a, ida = _by_id(cpu)
+        b, idb = _by_id(gpu)
+        same_order &= bool(len(ida) == len(idb) and (ida == idb).all())
+        for f in ("position", "velocity", "density"):
+            gaps[f] = max(gaps[f], _gap(a[f], b[f]))
+        if bodies:
+            for name in bodies:
+                gaps.setdefault("body_force", 0.0)
+                gaps["body_force"] = max(gaps["body_force"],
+                                         _gap(cpu.body_forces(name), gpu.body_forces(name)))
+        if cpu.wavemaker is not None:
+            gaps.setdefault("piston_force", 0.0)
+            gaps["piston_force"] = max(gaps["piston_force"],
+                                       _gap(cpu.wavemaker_state()["force"],
+                                            gpu.wavemaker_state()["force"]))
+        if probes:
+            pc, pg = cpu.sample_probes(), gpu.sample_probes()
+            gaps.setdefault("probes", 0.0)
+            for name in pc:
+                gaps["probes"] = max(gaps["probes"], _gap(np.atleast_1d(pc[name]),
+                                                          np.atleast_1d(pg[name])))
+    return {"gaps": gaps, "same_order": same_order, "n": cpu.n,
+            "counts_equal": cpu.particle_counts() == gpu.particle_counts(),
+            "time": cpu.time, "compile_seconds": gpu.compile_seconds}
+
+
+def _block(x0, x1, z0, z1, dp):
+    xs = np.arange(x0 + dp / 2, x1, dp)
+    zs = np.arange(z0 + dp / 2, z1, dp)
+    X, Z = np.meshgrid(xs, zs)
+    return np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], axis=1)
+
+
+def scene_periodic_box():
+    """2-D, periodic in x and z, laminar viscosity, Molteni diffusion, random motion."""
+    sec = box(2, "laminar", "molteni", n=10)
+    rng = np.random.default_rng(3)
+    v = rng.normal(0.0, 0.1, (100, 3)) + np.array([1.0, 0.0, 0.5])
+    v[:, 1] = 0.0
+
+    def move(s, k):   # the same random start on both, through the public checkpoint
+        if k == 0:
+            tok = s.save_state()
+            tok["S"][:, 3:6] = v[s.ids[:s.n]]
+            s.restore_state(tok)
+    return compare(sec, 6, move=move)
+
+
+def scene_dam_break_2d():
+    """DBC tank, artificial viscosity, Fourtakas diffusion, symplectic; a pressure probe."""
+    sec = dam_break_2d(res=6, probes={"p": {"kind": "pressure", "point": [0.1, 0.05]},
+                                      "eta": {"kind": "elevation", "point": [0.1]}})
+    return compare(sec, 6, probes=True)
+
+
+def scene_flume_verlet():
+    """Piston wavemaker (moving boundary particles), damping zone, Verlet with its
+    corrective step, laminar viscosity, no diffusion."""
+    sec = flume(dp=0.03, length=0.6, wavemaker={"ramp_periods": 0.01},
+                damping=[{"start": 0.4, "end": 0.6}], integrator="verlet", verlet_steps=3,
+                viscosity={"model": "laminar"}, density_diffusion={"model": "none"})
+    return compare(sec, 7)
+
+
+def scene_body_dynamic():
+    """A body envelope moved from outside, its forces from the dynamic pressure."""
+    dp = 0.02
+    sec = {"dimensions": 2, "dp": dp,
+           "boxes": [{"kind": "tank", "min": [0, 0], "max": [0.4, 0.4], "open": ["z+"]}],
+           "fills": [{"min": [0, 0], "max": [0.4, 0.25]}]}
+    body = _block(0.16, 0.24, 0.06, 0.14, dp)
+
+    def move(s, k):
+        vel = np.tile([0.2, 0.0, 0.05 * (k % 2)], (len(body), 1))
+        s.set_body_motion("b", body + vel * s.time, vel)
+    return compare(sec, 5, bodies={"b": body}, body_pressure="dynamic", move=move)
+
+
+def scene_dam_break_3d():
+    """3-D, periodic in y, DBC walls (one layer: the simulator's time goes with the
+    particle count)."""
+    a, w = 0.25, 4.6
+    sec = dam_break_3d(a=a, res=2, width=w, boxes=[
+        dict(min=[0.0, 0.0, 0.0], max=[4.5 * a, w * a, 2.5 * a], layers=1,
+             open=["y-", "y+", "z+"])])
+    return compare(sec, 2)
+
+
+def scene_loss_and_nonfinite():
+    """A particle moved out of the domain is dropped and counted on both; a non-finite one
+    stops both with reason 'nonfinite'."""
+    out = {}
+    sec = dam_break_2d(res=4)
+    solvers = [FluidSolver(dict(sec, threads=1)), FluidSolver(dict(sec, threads=1,
+                                                                   device="cuda"))]
+    for s in solvers:
+        s.stable_dt()
+        tok = s.save_state()
+        fluid = np.nonzero(tok["kind"] == 0)[0]
+        tok["S"][fluid[:1], 2] = s.dmax[2] + 1.0
+        s.restore_state(tok)
+        s.step(s.stable_dt())
+    out["lost"] = [s.particle_counts()["lost"] for s in solvers]
+    reasons = []
+    for s in solvers:
+        tok = s.save_state()
+        tok["S"][0, 0] = np.nan
+        s.restore_state(tok)
+        try:
+            s.step(1e-5)
+            reasons.append(None)
+        except FluidDivergence as e:
+            reasons.append(e.reason)
+    out["reasons"] = reasons
+    return out
+
+
+SCENES = {"periodic_box": scene_periodic_box, "dam_break_2d": scene_dam_break_2d,
+          "flume_verlet": scene_flume_verlet, "body_dynamic": scene_body_dynamic,
+          "dam_break_3d": scene_dam_break_3d, "loss_and_nonfinite": scene_loss_and_nonfinite}
+
+
+def main(names):
+    out = {}
+    for name in names or SCENES:
+        t0 = time.perf_counter()
+        out[name] = SCENES[name]()
+        out[name]["seconds"] = time.perf_counter() - t0
+        print(name, json.dumps(out[name]), file=sys.stderr, flush=True)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

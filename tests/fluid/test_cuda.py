@@ -1,0 +1,143 @@
+"""The CUDA path (fluid.device = "cuda", fluid_node/sph/cuda.py) against the CPU path.
+
+Without a GPU the kernels run under Numba's CUDA simulator, in a subprocess (the simulator
+is chosen when numba.cuda is first imported): small scenes, a few steps, every kernel and
+feature branch of the CUDA path at least once, compared step for step with the CPU solver
+given the same dt. Separately, every kernel is compiled to PTX for an H100 (sm_90) with
+numba-cuda's real compiler, which the simulator does not exercise.
+
+Tolerance, for every field: 1e-11 of the field's largest magnitude. Both paths are float64
+and evaluate the same pair terms (physics.py's functions, compiled for each target); the
+GPU gathers each particle's sums from its neighbours while the CPU adds each pair to both
+sides, so the sums differ in the order of addition only: about 1e-16 relative per
+evaluation for sums of at most a few hundred terms (measured: at most 3e-14 over these
+scenes). A wrong or missing term shows at 1e-3 or more. The cell order must match exactly
+(the GPU's counting sort is made stable, as the CPU's)."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fluid_node.sph import FluidSolver
+from fluid_node.sph import cuda as gpu
+from protocol.schema import CaseError
+from tests.fluid.cases import dam_break_2d
+
+ROOT = Path(__file__).resolve().parents[2]
+TOL = 1e-11
+
+needs_numba_cuda = pytest.mark.skipif(gpu.cuda is None, reason="numba-cuda is not installed "
+                                      "(pip install -e '.[test]')")
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1", NUMBA_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "tests.fluid.cuda_scenes"], cwd=ROOT, env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+SIDE_BY_SIDE = ["periodic_box", "dam_break_2d", "flume_verlet", "body_dynamic",
+                "dam_break_3d"]
+
+
+@needs_numba_cuda
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SIDE_BY_SIDE)
+def test_cuda_steps_match_the_cpu(scenes, name):
+    res = scenes[name]
+    assert res["same_order"], "the cell order differs from the CPU's"
+    assert res["counts_equal"]
+    for field, gap in res["gaps"].items():
+        assert gap <= TOL, f"{name}: {field} differs by {gap:.3g} of its magnitude"
+    # the scene did something: time advanced over its steps
+    assert res["time"] > 0
+
+
+@needs_numba_cuda
+@pytest.mark.slow
+def test_cuda_drops_lost_particles_and_stops_on_non_finite(scenes):
+    res = scenes["loss_and_nonfinite"]
+    assert res["lost"] == [1, 1]
+    assert res["reasons"] == ["nonfinite", "nonfinite"]
+
+
+@needs_numba_cuda
+@pytest.mark.slow
+def test_every_kernel_compiles_to_ptx_for_sm90():
+    """numba-cuda's compiler (not the simulator) accepts every kernel, for each branch set
+    the solver can ask for: 2-D and 3-D, each viscosity and diffusion model, periodic axes,
+    bodies with full or dynamic pressure."""
+    pytest.importorskip("nvidia.cuda_nvcc", reason="nvidia-cuda-nvcc-cu12 (NVVM) not installed")
+    code = r"""
+import json
+from fluid_node.sph import scheme as sc, cuda as g
+sets = [(2, 0, 2, (0, 0, 0), True, True), (2, 1, 1, (1, 0, 1), False, False),
+        (3, 0, 0, (0, 1, 0), True, False), (3, 1, 2, (1, 1, 1), False, False)]
+out = []
+for dim, visc, ddt, per, bodies, dyn in sets:
+    f = sc.Features(dim=dim, visc=visc, ddt=ddt, periodic=tuple(bool(p) for p in per),
+                    parallel=False, bodies=bodies, body_dynamic=dyn, shift=False)
+    out.append(g.compile_ptx(f, per))
+print(json.dumps(out))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    sizes = json.loads(r.stdout.strip().splitlines()[-1])
+    assert len(sizes) == 4
+    for s in sizes:
+        assert set(s) >= {"interact", "cells", "reorder", "corrector", "verlet", "damping"}
+        assert all(v > 1000 for v in s.values())
+
+
+def test_device_key_is_checked():
+    with pytest.raises(CaseError, match="fluid.device must be one of 'cpu', 'cuda'"):
+        FluidSolver(dam_break_2d(res=4, device="gpu"))
+
+
+@needs_numba_cuda
+def test_cuda_without_a_gpu_or_the_simulator_names_the_way_out():
+    if gpu.simulated() or gpu.available() is None:
+        pytest.skip("a GPU (or the simulator) is here")
+    with pytest.raises(CaseError, match=r"fluid.device = 'cuda': no CUDA GPU.*"
+                                        "NUMBA_ENABLE_CUDASIM=1"):
+        FluidSolver(dam_break_2d(res=4, device="cuda"))
+
+
+def test_unsupported_features_are_refused_by_name():
+    """Features without CUDA kernels yet: refused before anything is allocated on a GPU,
+    each named (run under the simulator so that the check is reached without a GPU)."""
+    code = r"""
+from fluid_node.sph import FluidSolver
+from protocol.schema import CaseError
+from tests.fluid.cases import dam_break_2d
+for extra in ({"shifting": {}}, {"viscosity": {"model": "laminar_sps"}},
+              {"boundary": "mdbc"}):
+    try:
+        FluidSolver(dam_break_2d(res=4, device="cuda", **extra))
+        print("accepted", extra)
+    except CaseError as e:
+        print("refused:", e)
+try:
+    FluidSolver(dam_break_2d(res=4, device="cuda"), point_forces=True)
+    print("accepted point forces")
+except CaseError as e:
+    print("refused:", e)
+"""
+    if gpu.cuda is None:
+        pytest.skip("numba-cuda is not installed")
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 4 and all(ln.startswith("refused: ") for ln in lines), lines
+    for ln, what in zip(lines, ("shifting", "laminar_sps", "mdbc", "point forces")):
+        assert "fluid.device = 'cuda' does not support" in ln and what in ln, ln
