@@ -29,9 +29,9 @@ import numpy as np
 
 from . import physics as ph
 from .scheme import (BODY, DDT_FOURTAKAS, DDT_MOLTENI, FLUID, P_ALPHA_H_CS, P_B, P_BFAC,
-                     P_CGRAD, P_ETA2, P_FOUR_H2, P_FOUR_NU, P_GX, P_GY, P_GZ, P_HCONST,
-                     P_HYD, P_INV_H, P_KH_CS, P_MASS, P_RHO0, REACH, VISC_ARTIFICIAL,
-                     VISC_LAMINAR_SPS)
+                     P_BLIN, P_CGRAD, P_ETA2, P_FOUR_H2, P_FOUR_NU, P_GX, P_GY, P_GZ,
+                     P_HCONST, P_HYD, P_INV_H, P_KH_CS, P_MASS, P_RHO0, P_SMAG, P_WALPHA,
+                     REACH, VISC_ARTIFICIAL, VISC_LAMINAR_SPS)
 
 try:   # an optional extra: pip install -e '.[gpu]'
     from numba import cuda
@@ -40,7 +40,7 @@ except Exception as e:   # numba-cuda absent, or its runtime library missing
     cuda = None
     _IMPORT_ERROR = f"{type(e).__name__}: {e}"
 
-THREADS = 128          # threads per block
+THREADS = int(os.environ.get("COSIM_CUDA_THREADS", "128"))   # threads per block
 # numba-cuda's on-disk cache was not tried on a GPU here with these kernels (closures over
 # feature constants, calling device functions): off by default, so that a first GPU run
 # cannot fail on it; COSIM_CUDA_CACHE=1 turns it on. Compile time is reported apart
@@ -79,23 +79,25 @@ def _device_terms():
     return (dev(ph.wendland_t3.py_func), dev(ph.tait_pressure.py_func),
             dev(ph.density_rate.py_func), dev(ph.diffusion_molteni.py_func),
             dev(ph.diffusion_fourtakas.py_func), dev(ph.pressure_gradient.py_func),
-            dev(ph.artificial_viscosity.py_func), dev(ph.laminar_viscosity.py_func))
+            dev(ph.artificial_viscosity.py_func), dev(ph.laminar_viscosity.py_func),
+            dev(ph.sps_tau.py_func), dev(ph.wendland_w.py_func))
 
 
 @lru_cache(maxsize=None)
 def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
     """The gather kernel for one feature set: thread a sums a's terms over its neighbours."""
     (wendland_t3, _, density_rate, diffusion_molteni, diffusion_fourtakas, pressure_gradient,
-     artificial_viscosity, laminar_viscosity) = _device_terms()
+     artificial_viscosity, laminar_viscosity, _, _) = _device_terms()
     TWO_D = dim == 2
     VISC, DDT = visc, ddt
+    SPS = visc == VISC_LAMINAR_SPS
     PX, PY, PZ = bool(px), bool(py), bool(pz)
     BODIES, BODY_DYNAMIC = bool(bodies), bool(body_dynamic)
     R = REACH
     RY = 0 if TWO_D else REACH   # 2-D runs in the x-z plane: one cell along y
 
     @cuda.jit(cache=CACHE)
-    def interact(n, S, irho, kind, cstart, ng, lg, dmin, icell, par, A):
+    def interact(n, S, irho, kind, cstart, ng, lg, dmin, icell, par, A, tau, gv):
         a = cuda.grid(1)
         if a >= n:
             return
@@ -139,6 +141,20 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
         axa = 0.0
         aya = 0.0
         aza = 0.0
+        # the sub-particle stress (per rho) of the last evaluation, and the velocity
+        # gradient's sums for the next (SPS)
+        t0 = tau[a, 0] if SPS else 0.0
+        t1 = tau[a, 1] if SPS else 0.0
+        t2 = tau[a, 2] if SPS else 0.0
+        t3_ = tau[a, 3] if SPS else 0.0
+        t4 = tau[a, 4] if SPS else 0.0
+        t5 = tau[a, 5] if SPS else 0.0
+        gxx = 0.0
+        gyy = 0.0
+        gzz = 0.0
+        gxy = 0.0
+        gxz = 0.0
+        gyz = 0.0
         for oz in range(-R, R + 1):
             cz = cza + oz
             shz = 0.0
@@ -232,7 +248,32 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
                             axa += lv * dvx
                             aya += lv * dvy
                             aza += lv * dvz
+                        if SPS:
+                            if both:
+                                sxx = t0 + tau[b, 0]
+                                syy = t1 + tau[b, 1]
+                                szz = t2 + tau[b, 2]
+                                sxy = t3_ + tau[b, 3]
+                                sxz = t4 + tau[b, 4]
+                                syz = t5 + tau[b, 5]
+                                axa += sxx * grx + sxy * gry + sxz * grz
+                                aya += sxy * grx + syy * gry + syz * grz
+                                aza += sxz * grx + syz * gry + szz * grz
+                                gxx -= dvx * grx * inv_rhob
+                                gyy -= dvy * gry * inv_rhob
+                                gzz -= dvz * grz * inv_rhob
+                                gxy -= (dvx * gry + dvy * grx) * inv_rhob
+                                gxz -= (dvx * grz + dvz * grx) * inv_rhob
+                                gyz -= (dvy * grz + dvz * gry) * inv_rhob
         k_pair = par[P_MASS] * par[P_CGRAD]
+        if SPS:
+            f = k_pair if fluid_a else 0.0
+            gv[a, 0] = f * gxx
+            gv[a, 1] = f * gyy
+            gv[a, 2] = f * gzz
+            gv[a, 3] = f * gxy
+            gv[a, 4] = f * gxz
+            gv[a, 5] = f * gyz
         if fluid_a:
             A[a, 0] = k_pair * axa + gx
             A[a, 1] = k_pair * aya + gy
@@ -368,7 +409,7 @@ def _binning(px, py, pz):
 
     @cuda.jit(cache=CACHE)
     def reorder(kept, perm, S, S0, kind, ids, with_s0, So, S0o, kindo, idso, irho, rho0,
-                b_tait):
+                b_tait, tau, with_tau, tauo):
         """Gather every per-particle array into cell order (into the spare buffers), with
         the pressure from the equation of state and 1/rho for the pair loop."""
         k = cuda.grid(1)
@@ -382,6 +423,9 @@ def _binning(px, py, pz):
         if with_s0:
             for j in range(7):
                 S0o[k, j] = S0[p, j]
+        if with_tau:
+            for j in range(6):
+                tauo[k, j] = tau[p, j]
         kindo[k] = kind[p]
         idso[k] = ids[p]
 
@@ -537,7 +581,153 @@ def _step_kernels():
             S[i, 4] *= r
             S[i, 5] *= r
 
-    return predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping
+    sps_tau = _device_terms()[8]
+
+    @cuda.jit(cache=CACHE)
+    def sps_update(tau, gv, S, kind, n, smag, blin):
+        """SPS stress from the last evaluation's velocity gradient, for the next one."""
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        if kind[i] == FLUID:
+            t = sps_tau(gv[i, 0], gv[i, 1], gv[i, 2], gv[i, 3], gv[i, 4], gv[i, 5], S[i, 6],
+                        smag, blin)
+            tau[i, 0] = t[0]
+            tau[i, 1] = t[1]
+            tau[i, 2] = t[2]
+            tau[i, 3] = t[3]
+            tau[i, 4] = t[4]
+            tau[i, 5] = t[5]
+        else:
+            for k in range(6):
+                tau[i, k] = 0.0
+
+    return (predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping,
+            sps_update)
+
+
+@lru_cache(maxsize=None)
+def _points(px, py, pz):
+    """Kernels at points (one thread per point): the Shepard interpolation of the probes
+    and of sample_velocity, and the spreading of point forces (scheme.interpolate and
+    spread_point_forces on the CPU)."""
+    wendland_w = _device_terms()[9]
+    PER = (bool(px), bool(py), bool(pz))
+    PX, PY, PZ = PER
+
+    @cuda.jit(device=True)
+    def _cell_of(x, k, dmin, dmax, icell, ng, lg, periodic):
+        """(wrapped coordinate, cell index), or (x, -1) outside a closed axis."""
+        if periodic:
+            x = dmin[k] + (x - dmin[k]) % lg[k]
+        elif x < dmin[k] or x > dmax[k]:
+            return x, -1
+        return x, min(max(int((x - dmin[k]) * icell[k]), 0), ng[k] - 1)
+
+    @cuda.jit(device=True)
+    def _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A, scale):
+        """With forces None-like (scale = 0): the sums sum w, sum w P, sum w v at point j.
+        With scale > 0: adds F_j w_b scale to each fluid neighbour's acceleration."""
+        nx = ng[0]
+        ny = ng[1]
+        nz = ng[2]
+        four_h2 = par[P_FOUR_H2]
+        inv_h = par[P_INV_H]
+        alpha = par[P_WALPHA]
+        m = par[P_MASS]
+        x, ix = _cell_of(points[j, 0], 0, dmin, dmax, icell, ng, lg, PX)
+        y, iy = _cell_of(points[j, 1], 1, dmin, dmax, icell, ng, lg, PY)
+        z, iz = _cell_of(points[j, 2], 2, dmin, dmax, icell, ng, lg, PZ)
+        sw = 0.0
+        sp = 0.0
+        svx = 0.0
+        svy = 0.0
+        svz = 0.0
+        if ix < 0 or iy < 0 or iz < 0:
+            return sw, sp, svx, svy, svz
+        for oz in range(-REACH, REACH + 1):
+            cz = iz + oz
+            shz = 0.0
+            if cz < 0 or cz >= nz:
+                if not PZ:
+                    continue
+                shz = lg[2] if cz < 0 else -lg[2]
+                cz = cz % nz
+            for oy in range(-REACH, REACH + 1):
+                cy = iy + oy
+                shy = 0.0
+                if cy < 0 or cy >= ny:
+                    if not PY:
+                        continue
+                    shy = lg[1] if cy < 0 else -lg[1]
+                    cy = cy % ny
+                for ox in range(-REACH, REACH + 1):
+                    cx = ix + ox
+                    shx = 0.0
+                    if cx < 0 or cx >= nx:
+                        if not PX:
+                            continue
+                        shx = lg[0] if cx < 0 else -lg[0]
+                        cx = cx % nx
+                    c = cx + nx * (cy + ny * cz)
+                    for b in range(cstart[c], cstart[c + 1]):
+                        if kind[b] != FLUID:
+                            continue
+                        ddx = x - S[b, 0] + shx
+                        ddy = y - S[b, 1] + shy
+                        ddz = z - S[b, 2] + shz
+                        r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                        if r2 >= four_h2:
+                            continue
+                        w = wendland_w(math.sqrt(r2) * inv_h, alpha) * m / S[b, 6]
+                        if scale > 0.0:
+                            f = w * scale
+                            cuda.atomic.add(A, (b, 0), forces[j, 0] * f)
+                            cuda.atomic.add(A, (b, 1), forces[j, 1] * f)
+                            cuda.atomic.add(A, (b, 2), forces[j, 2] * f)
+                        else:
+                            sw += w
+                            sp += w * S[b, 7]
+                            svx += w * S[b, 3]
+                            svy += w * S[b, 4]
+                            svz += w * S[b, 5]
+        return sw, sp, svx, svy, svz
+
+    @cuda.jit(cache=CACHE)
+    def interpolate(points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, out):
+        """out[j] = (fluid volume fraction, P, vx, vy, vz); NaN where no fluid."""
+        j = cuda.grid(1)
+        if j >= points.shape[0]:
+            return
+        sw, sp, svx, svy, svz = _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell,
+                                      par, out, out, 0.0)
+        out[j, 0] = sw
+        if sw > 0.0:
+            out[j, 1] = sp / sw
+            out[j, 2] = svx / sw
+            out[j, 3] = svy / sw
+            out[j, 4] = svz / sw
+        else:
+            for c in range(1, 5):
+                out[j, c] = math.nan
+
+    @cuda.jit(cache=CACHE)
+    def spread(points, forces, S, kind, cstart, ng, lg, dmin, dmax, icell, par, A, dry):
+        """Each point's force over its fluid neighbours, Shepard-weighted: momentum sum F
+        per second exactly (to the atomics' order of addition); dry[0] counts the points
+        with no fluid in reach."""
+        j = cuda.grid(1)
+        if j >= points.shape[0]:
+            return
+        sw = _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A,
+                   0.0)[0]
+        if not sw > 0.0:
+            cuda.atomic.add(dry, 0, 1)
+            return
+        _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A,
+              1.0 / (sw * par[P_MASS]))
+
+    return interpolate, spread
 
 
 class CudaStep:
@@ -546,15 +736,19 @@ class CudaStep:
 
     def __init__(self, features, n, ncells, par, dmin, dmax, icell, ng, lg, periodic,
                  n_bodies, damping_zones):
-        if features.visc == VISC_LAMINAR_SPS or features.shift:
-            raise ValueError("laminar_sps and shifting have no CUDA kernels")
+        if features.shift:
+            raise ValueError("shifting has no CUDA kernels")
         px, py, pz = (bool(p) for p in periodic)
         self.features = features
         self._interact = _interaction(features.dim, features.visc, features.ddt, px, py, pz,
                                       features.bodies, features.body_dynamic)
         self._bin = _binning(px, py, pz)
         (self._predictor, self._corrector, self._verlet, self._dt_inputs,
-         self._set_body_motion, self._body_forces, self._damping) = _step_kernels()
+         self._set_body_motion, self._body_forces, self._damping,
+         self._sps_update) = _step_kernels()
+        self._interpolate, self._spread = _points(px, py, pz)
+        self.sps = features.visc == VISC_LAMINAR_SPS
+        self.smag, self.blin = float(par[P_SMAG]), float(par[P_BLIN])
         self.ncells = int(ncells)
         self.rho0 = float(par[P_RHO0])
         self.b_tait = float(par[P_B])
@@ -575,6 +769,11 @@ class CudaStep:
         self._kindo = cuda.device_array(n, np.int8)
         self._idso = cuda.device_array(n, np.int64)
         self.irho = cuda.device_array(n)
+        nt = n if self.sps else 1
+        self.tau = cuda.device_array((nt, 6))
+        self.tau.copy_to_device(np.zeros((nt, 6)))
+        self._tauo = cuda.device_array((nt, 6))
+        self.gv = cuda.device_array((nt, 6))
         self.cell = cuda.device_array(n, np.int64)
         self.perm = cuda.device_array(n, np.int64)
         m = self.ncells + 1                       # the cells and the "removed" bin
@@ -594,11 +793,15 @@ class CudaStep:
         self.zones = None if damping_zones is None else todev(np.asarray(damping_zones, float))
 
     # -------------------------------------------------------------- host <-> device
-    def upload(self, S, S0, kind, ids, n):
-        for dst, src in ((self.S, S), (self.S0, S0), (self.kind, kind), (self.ids, ids)):
-            dst[:n].copy_to_device(np.ascontiguousarray(src[:n]))
+    def upload(self, S, S0, kind, ids, n, tau=None):
+        pairs = [(self.S, S), (self.S0, S0), (self.kind, kind), (self.ids, ids)]
+        if self.sps and tau is not None:
+            pairs.append((self.tau, tau))
+        for dst, src in pairs:
+            if n:
+                dst[:n].copy_to_device(np.ascontiguousarray(src[:n]))
 
-    def download(self, S, S0, kind, ids, cstart, n):
+    def download(self, S, S0, kind, ids, cstart, n, tau=None):
         """The particle arrays into the host mirrors (and the cell starts, for the host's
         probes)."""
         if n:
@@ -606,6 +809,8 @@ class CudaStep:
             S0[:n] = self.S0[:n].copy_to_host()
             kind[:n] = self.kind[:n].copy_to_host()
             ids[:n] = self.ids[:n].copy_to_host()
+            if self.sps and tau is not None:
+                tau[:n] = self.tau[:n].copy_to_host()
         cstart[:self.ncells + 2] = self.cstart.copy_to_host()
 
     def forces(self, n):
@@ -634,8 +839,10 @@ class CudaStep:
         reorder[_blocks(kept), THREADS](kept, self.perm, self.S, self.S0, self.kind,
                                         self.ids, bool(with_s0), self._So, self._S0o,
                                         self._kindo, self._idso, self.irho, self.rho0,
-                                        self.b_tait)
+                                        self.b_tait, self.tau, self.sps, self._tauo)
         self.S, self._So = self._So, self.S
+        if self.sps:
+            self.tau, self._tauo = self._tauo, self.tau
         self.kind, self._kindo = self._kindo, self.kind
         self.ids, self._idso = self._idso, self.ids
         if with_s0:
@@ -646,7 +853,29 @@ class CudaStep:
     def interact(self, n):
         self._interact[_blocks(n), THREADS](n, self.S, self.irho, self.kind, self.cstart,
                                             self.ng, self.lg, self.dmin, self.icell, self.par,
-                                            self.A)
+                                            self.A, self.tau, self.gv)
+        if self.sps:
+            self._sps_update[_blocks(n), THREADS](self.tau, self.gv, self.S, self.kind, n,
+                                                  self.smag, self.blin)
+
+    def interpolate(self, points):
+        """[m, 5] (fluid fraction, P, vx, vy, vz) at points [m, 3]; only these cross."""
+        pts = cuda.to_device(np.ascontiguousarray(points, float))
+        out = cuda.device_array((max(len(points), 1), 5))
+        self._interpolate[_blocks(len(points)), THREADS](pts, self.S, self.kind, self.cstart,
+                                                         self.ng, self.lg, self.dmin,
+                                                         self.dmax, self.icell, self.par, out)
+        return out.copy_to_host()[:len(points)]
+
+    def spread_point_forces(self, points, forces):
+        """Adds the point forces to the accelerations; returns the points with no fluid."""
+        pts = cuda.to_device(np.ascontiguousarray(points, float))
+        f = cuda.to_device(np.ascontiguousarray(forces, float))
+        self.found.copy_to_device(np.zeros(1, np.int64))
+        self._spread[_blocks(len(points)), THREADS](pts, f, self.S, self.kind, self.cstart,
+                                                    self.ng, self.lg, self.dmin, self.dmax,
+                                                    self.icell, self.par, self.A, self.found)
+        return int(self.found.copy_to_host()[0])
 
     def predictor(self, n, dt):
         self._predictor[_blocks(n), THREADS](self.S, self.S0, self.A, self.kind, n, dt,
@@ -719,10 +948,12 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
                             features.bodies, features.body_dynamic)
     zero, cells, chunk_sums, scan_sums, chunk_scan, scatter, order_cells, removed, reorder = \
         _binning(px, py, pz)
-    predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping = \
-        _step_kernels()
+    predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping, \
+        sps_update = _step_kernels()
+    interpolate, spread = _points(px, py, pz)
     sigs = {
-        "interact": (interact, (i8, m_f8, v_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, m_f8)),
+        "interact": (interact, (i8, m_f8, v_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, m_f8,
+                                m_f8, m_f8)),
         "zero": (zero, (v_i8, i8)),
         "cells": (cells, (i8, m_f8, v_f8, v_f8, v_f8, v_i8, v_f8, v_i8, v_i8, v_i8)),
         "chunk_sums": (chunk_sums, (v_i8, i8, i8, v_i8)),
@@ -732,7 +963,7 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
         "order_cells": (order_cells, (i8, v_i8, v_i8)),
         "removed": (removed, (i8, i8, v_i8, v_k, v_i8)),
         "reorder": (reorder, (i8, v_i8, m_f8, m_f8, v_k, v_i8, b1, m_f8, m_f8, v_k, v_i8,
-                              v_f8, f8, f8)),
+                              v_f8, f8, f8, m_f8, b1, m_f8)),
         "predictor": (predictor, (m_f8, m_f8, m_f8, v_k, i8, f8, f8)),
         "corrector": (corrector, (m_f8, m_f8, m_f8, v_k, i8, f8, f8, v_f8, v_i8)),
         "verlet": (verlet, (m_f8, m_f8, m_f8, v_k, i8, f8, f8, b1, v_f8, v_i8)),
@@ -740,6 +971,11 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
         "set_body_motion": (set_body_motion, (m_f8, v_k, v_i8, i8, i8, m_f8, m_f8, v_i8)),
         "body_forces": (body_forces, (m_f8, v_k, v_i8, i8, i8, f8, m_f8, v_i8)),
         "damping": (damping, (m_f8, v_k, i8, f8, m_f8)),
+        "sps_update": (sps_update, (m_f8, m_f8, m_f8, v_k, i8, f8, f8)),
+        "interpolate": (interpolate, (m_f8, m_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8,
+                                      v_f8, m_f8)),
+        "spread": (spread, (m_f8, m_f8, m_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, v_f8,
+                            m_f8, v_i8)),
     }
     # numba-cuda asks the current device for its compute capability when a kernel calls a
     # device function; with no GPU there is none, so the check answers for it

@@ -26,6 +26,10 @@ WAVEMAKER_BODY = "wavemaker"
 SNAPSHOT_KINDS = {"fluid": 0, "wall": 1, "moving": 2, "body": 3}
 
 
+# probe kinds the CUDA path computes on the host, from a copy of the particles
+HOST_PROBES = ("wall_pressure", "energy_flux")
+
+
 class FluidDivergence(RuntimeError):
     """The fluid solution has gone bad; the message says what (and `reason` in one word:
     'nonfinite', 'density', 'speed', 'lost', 'dt'). Raised before the bad state is sampled."""
@@ -279,10 +283,8 @@ class FluidSolver:
         if why is not None:
             raise CaseError(f"{origin}: fluid.device = 'cuda': {why}")
         missing = [name for name, used in (
-            ("viscosity.model = 'laminar_sps'", self.features.visc == sc.VISC_LAMINAR_SPS),
             ("shifting", self.features.shift),
             ("boundary = 'mdbc' (or mdbc body envelopes)", self.mdbc),
-            ("point forces (Morison bodies)", self._point_forces is not None),
             ("wave_cell.relax_length > 0", self._relax is not None)) if used]
         if missing:
             raise CaseError(f"{origin}: fluid.device = 'cuda' does not support "
@@ -295,7 +297,8 @@ class FluidSolver:
     def _sync_host(self):
         """Bring the host arrays up to the device's state (CUDA path; a no-op on the CPU)."""
         if self._gpu is not None and self._host_stale:
-            self._gpu.download(self.S, self.S0, self.kind, self.ids, self._cstart, self.n)
+            self._gpu.download(self.S, self.S0, self.kind, self.ids, self._cstart, self.n,
+                               self.tau)
             self._host_stale = False
 
     def _place_bodies(self) -> int:
@@ -452,7 +455,6 @@ class FluidSolver:
         if not self._binned:
             self._bin(with_s0=False)
             self._binned = True
-        self._sync_host()
         res = self._interpolate(np.ascontiguousarray(points, dtype=float))
         return res[:, 2:5].copy(), res[:, 0].copy()
 
@@ -465,6 +467,8 @@ class FluidSolver:
     def _interpolate(self, pts: np.ndarray) -> np.ndarray:
         """[m, 5] (fluid fraction, P, vx, vy, vz) at points [m, 3]; the cell list must be
         current."""
+        if self._gpu is not None:
+            return self._gpu.interpolate(pts)
         res = np.empty((len(pts), 5))
         sc.interpolate(pts, self.S, self.kind, self._cstart, self._ng, self._lg, self.dmin,
                        self.dmax, self._icell, self._per, self._par, res)
@@ -677,7 +681,7 @@ class FluidSolver:
         self._forces_valid = False
         self._binned = False
         if self._gpu is not None:
-            self._gpu.upload(self.S, self.S0, self.kind, self.ids, n)
+            self._gpu.upload(self.S, self.S0, self.kind, self.ids, n, self.tau)
             self._host_stale = False
 
     # ------------------------------------------------------------------ kernels
@@ -732,10 +736,12 @@ class FluidSolver:
             g.body_forces(0, self._body_id0, self._body_force)
         if self._damping is not None:
             g.damping(0, 0.0)
+        if self._point_forces is not None:
+            g.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)))
+        g.interpolate(np.zeros((1, 3)))
         g.download(self.S, self.S0, self.kind, self.ids, self._cstart, 0)   # the cell starts
         if any(kind == "wall_pressure" for _, kind, _ in self._probes):
             self._wall_pressure(np.zeros((1, 3)))
-        self._interpolate(np.zeros((1, 3)))
         self._host_stale = False
 
     def _bin(self, with_s0: bool):
@@ -764,7 +770,9 @@ class FluidSolver:
 
     def _interact(self):
         if self._gpu is not None:
-            self._gpu.interact(self.n)
+            self._gpu.interact(self.n)   # and the SPS stress update
+            if self._point_forces is not None and len(self._point_forces[0]):
+                self._point_dry = self._gpu.spread_point_forces(*self._point_forces)
             return
         self._update_walls()
         self.k.interact(self.n, self.threads, self.S, self.kind, self._cstart, self._ng,
@@ -1090,7 +1098,8 @@ class FluidSolver:
         elevation [m] (highest point of the gauge line where the kernel fluid fraction is
         >= 0.5, linearly interpolated; NaN if dry). NaN pressure/velocity: no fluid there."""
         self._ensure_forces()  # makes the cell list current for the present positions
-        self._sync_host()
+        if any(kind in HOST_PROBES for _, kind, _ in self._probes):
+            self._sync_host()   # the CUDA path computes the others on the device
         out = {}
         for name, kind, pts in self._probes:
             if kind == "wall_pressure":

@@ -29,10 +29,13 @@ def _gap(a, b):
     return float(np.abs(a - b).max()) / scale
 
 
-def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=False):
+def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=False,
+            point_forces=False, sample=None):
     """Step a CPU and a CUDA solver of the same section with the CPU's dt; returns the
     largest relative gaps over the steps, per field, and whether the cell order matched."""
     kw = dict(bodies=bodies, body_pressure=body_pressure) if bodies else {}
+    if point_forces:
+        kw["point_forces"] = True
     cpu = FluidSolver(dict(sec, threads=1), **kw)
     gpu = FluidSolver(dict(sec, threads=1, device="cuda"), **kw)
     gaps = {"position": 0.0, "velocity": 0.0, "density": 0.0, "acceleration": 0.0, "dt": 0.0}
@@ -64,6 +67,13 @@ def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=Fal
             gaps["piston_force"] = max(gaps["piston_force"],
                                        _gap(cpu.wavemaker_state()["force"],
                                             gpu.wavemaker_state()["force"]))
+        if sample is not None:   # sample_velocity at these points, as a Morison body does
+            (vc, fc), (vg, fg) = cpu.sample_velocity(sample), gpu.sample_velocity(sample)
+            gaps.setdefault("sample_velocity", 0.0)
+            gaps["sample_velocity"] = max(gaps["sample_velocity"], _gap(vc, vg), _gap(fc, fg))
+            gaps.setdefault("dry_points", 0.0)
+            gaps["dry_points"] = max(gaps["dry_points"],
+                                     abs(cpu.point_forces_dry() - gpu.point_forces_dry()))
         if probes:
             pc, pg = cpu.sample_probes(), gpu.sample_probes()
             gaps.setdefault("probes", 0.0)
@@ -95,6 +105,34 @@ def scene_periodic_box():
             tok["S"][:, 3:6] = v[s.ids[:s.n]]
             s.restore_state(tok)
     return compare(sec, 6, move=move)
+
+
+def scene_sps_box():
+    """2-D periodic box, laminar viscosity with the SPS stress (its update, its lag of one
+    evaluation, its reordering by the binning)."""
+    sec = box(2, "laminar_sps", "fourtakas", n=10)
+    rng = np.random.default_rng(5)
+    v = rng.normal(0.0, 0.2, (100, 3))
+    v[:, 1] = 0.0
+
+    def move(s, k):
+        if k == 0:
+            tok = s.save_state()
+            tok["S"][:, 3:6] = v[s.ids[:s.n]]
+            s.restore_state(tok)
+    return compare(sec, 6, move=move)
+
+
+def scene_point_forces():
+    """Point forces spread over the fluid (a Morison body's loads), one point dry, and the
+    velocity sampled at points (what the body reads), in a DBC tank."""
+    sec = dam_break_2d(res=6)
+    pts = np.array([[0.1, 0.0, 0.2], [0.15, 0.0, 0.3], [0.2, 0.0, 0.45], [1.0, 0.0, 0.5]])
+
+    def move(s, k):
+        f = np.array([[2.0, 0.0, -1.0], [-1.0, 0.0, 3.0], [0.5, 0.0, 0.5], [1.0, 0.0, 1.0]])
+        s.set_point_forces(pts, f * (1 + k))
+    return compare(sec, 5, move=move, point_forces=True, sample=pts)
 
 
 def scene_dam_break_2d():
@@ -166,7 +204,8 @@ def scene_loss_and_nonfinite():
     return out
 
 
-SCENES = {"periodic_box": scene_periodic_box, "dam_break_2d": scene_dam_break_2d,
+SCENES = {"periodic_box": scene_periodic_box, "sps_box": scene_sps_box,
+          "point_forces": scene_point_forces, "dam_break_2d": scene_dam_break_2d,
           "flume_verlet": scene_flume_verlet, "body_dynamic": scene_body_dynamic,
           "dam_break_3d": scene_dam_break_3d, "loss_and_nonfinite": scene_loss_and_nonfinite}
 

@@ -42,8 +42,8 @@ def scenes():
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-SIDE_BY_SIDE = ["periodic_box", "dam_break_2d", "flume_verlet", "body_dynamic",
-                "dam_break_3d"]
+SIDE_BY_SIDE = ["periodic_box", "sps_box", "point_forces", "dam_break_2d", "flume_verlet",
+                "body_dynamic", "dam_break_3d"]
 
 
 @needs_numba_cuda
@@ -118,18 +118,12 @@ def test_unsupported_features_are_refused_by_name():
 from fluid_node.sph import FluidSolver
 from protocol.schema import CaseError
 from tests.fluid.cases import dam_break_2d
-for extra in ({"shifting": {}}, {"viscosity": {"model": "laminar_sps"}},
-              {"boundary": "mdbc"}):
+for extra in ({"shifting": {}}, {"boundary": "mdbc"}):
     try:
         FluidSolver(dam_break_2d(res=4, device="cuda", **extra))
         print("accepted", extra)
     except CaseError as e:
         print("refused:", e)
-try:
-    FluidSolver(dam_break_2d(res=4, device="cuda"), point_forces=True)
-    print("accepted point forces")
-except CaseError as e:
-    print("refused:", e)
 """
     if gpu.cuda is None:
         pytest.skip("numba-cuda is not installed")
@@ -138,6 +132,6 @@ except CaseError as e:
                        text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = r.stdout.strip().splitlines()
-    assert len(lines) == 4 and all(ln.startswith("refused: ") for ln in lines), lines
-    for ln, what in zip(lines, ("shifting", "laminar_sps", "mdbc", "point forces")):
+    assert len(lines) == 2 and all(ln.startswith("refused: ") for ln in lines), lines
+    for ln, what in zip(lines, ("shifting", "mdbc")):
         assert "fluid.device = 'cuda' does not support" in ln and what in ln, ln

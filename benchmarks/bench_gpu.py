@@ -1,0 +1,252 @@
+"""GPU benchmark of the CUDA path (fluid.device = "cuda", issue 14): one prepared call.
+
+    python benchmarks/bench_gpu.py --out "$OUT"            # on a GPU machine, under 10 min
+    NUMBA_ENABLE_CUDASIM=1 python benchmarks/bench_gpu.py --smoke   # here: the script's check
+
+What it measures, each part in its own process (so one failure does not lose the rest) and
+time-boxed; the figures go to <out>/gpu.json and gpu.md as they come:
+  1. the device: name, compute capability, driver, CPU cores, load average;
+  2. the CUDA path against the CPU path, step for step, on the small scenes of
+     tests/fluid/cuda_scenes.py (on the real GPU: the tests check them under the simulator);
+  3. particle-steps per second of the 3-D dam break at DualSPHysics' settings
+     (benchmarks/bench_sph.py, the anchors' case) at about 170 k and 1.7 M particles,
+     symplectic and Verlet, JIT compile time apart;
+  4. the CPU path on the same machine's cores, 170 k particles, for the ratio;
+  5. the coupled 3-D blade cell (cases/blade_cell_3d_l20.toml) through `cosim run` for a
+     few hundred steps: simulated seconds per wall second, and the exchange's share,
+     estimated against the same fluid stepped alone.
+A particle-step is one particle advanced by one step (symplectic: two force evaluations).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+#: dp of the 3-D dam break for about 1.7 M particles (171,496 at 0.0085; N ~ dp^-3)
+DP_1M7 = 0.0085 / 10 ** (1 / 3)
+
+
+def _throughput(spec: dict) -> dict:
+    """Build the scene, take warm-up steps, then step until `seconds` of wall time (at
+    least `min_steps`); particle-steps per second over the timed steps."""
+    from benchmarks.bench_sph import dam_break_3d_dsph
+    from fluid_node.sph import FluidSolver
+    sec = dam_break_3d_dsph(dp=spec["dp"])
+    sec.update(device=spec["device"], integrator=spec["integrator"], threads=spec["threads"])
+    t0 = time.perf_counter()
+    s = FluidSolver(sec)
+    build = time.perf_counter() - t0
+    sync = (lambda: s._gpu.synchronize()) if s._gpu is not None else (lambda: None)
+    for _ in range(spec["warm"]):
+        s.step(s.stable_dt())
+    sync()
+    t0 = time.perf_counter()
+    steps = 0
+    while steps < spec["min_steps"] or time.perf_counter() - t0 < spec["seconds"]:
+        s.step(s.stable_dt())
+        steps += 1
+    sync()
+    wall = time.perf_counter() - t0
+    d = s.diagnostics()
+    return dict(spec, particles=s.n, steps=steps, wall_s=wall, build_s=build,
+                compile_s=s.compile_seconds, rate=s.n * steps / wall,
+                sim_time=s.time, rho_range=[d["rho_min"], d["rho_max"]])
+
+
+def _device() -> dict:
+    import numba
+    info = {"cpu_count": os.cpu_count(), "loadavg": list(os.getloadavg()),
+            "numba": numba.__version__}
+    info["simulator"] = os.environ.get("NUMBA_ENABLE_CUDASIM", "0") not in ("", "0")
+    try:
+        from numba import cuda
+        dev = cuda.get_current_device()
+        info.update(gpu=dev.name.decode() if isinstance(dev.name, bytes) else str(dev.name),
+                    compute_capability=list(dev.compute_capability))
+        try:
+            info["driver"] = list(cuda.cudadrv.driver.driver.get_version())
+        except Exception:
+            pass
+        free, total = cuda.current_context().get_memory_info()
+        info["gpu_memory_gib"] = total / 2 ** 30
+    except Exception as e:
+        info["gpu_error"] = f"{type(e).__name__}: {e}"
+    return info
+
+
+def _scenes(names: list[str]) -> dict:
+    from tests.fluid import cuda_scenes
+    out = {}
+    for name in names:
+        out[name] = cuda_scenes.SCENES[name]()
+    return out
+
+
+def _blade_cell(spec: dict) -> dict:
+    """The coupled 3-D blade cell on the GPU through cosim run, and its fluid alone."""
+    import tomllib
+    from fluid_node.sph import FluidSolver
+    case = ROOT / "cases" / "blade_cell_3d_l20.toml"
+    out = Path(spec["out"]) / "blade_cell_3d"
+    args = [sys.executable, "-m", "broker.cli", "run", str(case), "--out", str(out),
+            "--set", 'fluid.device="cuda"', "--set", f"run.end_time={spec['end_time']}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True,
+                          timeout=spec["timeout"])
+    wall = time.perf_counter() - t0
+    res = {"rc": proc.returncode, "wall_s": wall, "end_time": spec["end_time"],
+           "tail": (proc.stderr + proc.stdout)[-1500:]}
+    status = out / "status.json"
+    if status.exists():
+        res["status"] = json.loads(status.read_text())
+    # the same fluid without the blade, stepped alone, over the same simulated time
+    fluid = tomllib.loads(case.read_text())["fluid"]
+    fluid.pop("bodies", None)
+    fluid.pop("node", None)
+    fluid.update(device="cuda")
+    t0 = time.perf_counter()
+    s = FluidSolver(fluid)
+    res["alone_build_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    steps = 0
+    while s.time < spec["end_time"]:
+        s.step(min(s.stable_dt(), spec["end_time"] - s.time))
+        steps += 1
+    s._gpu.synchronize()
+    res.update(alone_wall_s=time.perf_counter() - t0, alone_steps=steps, particles=s.n)
+    return res
+
+
+def _run_part(name: str, spec: dict, timeout: float) -> dict:
+    """One part in its own process (Numba's CUDA target, or the simulator, is chosen at
+    import), with a hard time limit."""
+    code = (f"import json, sys; sys.path.insert(0, {str(ROOT)!r}); "
+            f"from benchmarks.bench_gpu import {name}; "
+            f"print('@@' + json.dumps({name}(json.loads({json.dumps(json.dumps(spec))}))))")
+    t0 = time.perf_counter()
+    try:
+        r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                           text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:.0f} s"}
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("@@")]
+    if r.returncode != 0 or not lines:
+        return {"error": f"rc {r.returncode}", "stderr": r.stderr[-2500:],
+                "seconds": time.perf_counter() - t0}
+    return json.loads(lines[-1][2:])
+
+
+# the parts _run_part calls by name, each with its spec
+def device_part(spec):
+    return _device()
+
+
+def scenes_part(spec):
+    return _scenes(spec["names"])
+
+
+def throughput_part(spec):
+    return _throughput(spec)
+
+
+def blade_part(spec):
+    return _blade_cell(spec)
+
+
+def report(res: dict) -> str:
+    lines = ["# GPU benchmark (benchmarks/bench_gpu.py)", ""]
+    dev = res.get("device", {})
+    lines.append(f"Device: {dev.get('gpu', '?')} (compute capability "
+                 f"{dev.get('compute_capability', '?')}, {dev.get('gpu_memory_gib', 0):.0f} GiB"
+                 f"{', SIMULATOR' if dev.get('simulator') else ''}); {dev.get('cpu_count')} "
+                 f"CPU cores; load average {dev.get('loadavg')}; written {res['written']}.")
+    lines += ["", "## CUDA against CPU, step for step (largest gap / field magnitude)", ""]
+    for name, r in res.get("scenes", {}).items():
+        if isinstance(r, dict) and "gaps" in r:
+            g = ", ".join(f"{k} {v:.1e}" for k, v in r["gaps"].items())
+            lines.append(f"- {name} ({r['n']} particles): {g}; order "
+                         f"{'same' if r['same_order'] else 'DIFFERENT'}")
+        else:
+            lines.append(f"- {name}: {r}")
+    lines += ["", "## 3-D dam break, DualSPHysics settings", "",
+              "| path | integrator | threads | particles | steps | wall [s] | particle-steps/s "
+              "| compile [s] |", "|---|---|---|---|---|---|---|---|"]
+    for r in res.get("throughput", []):
+        if "error" in r:
+            lines.append(f"| {r.get('device')} | {r.get('integrator')} | | | | | error: "
+                         f"{r['error']} | |")
+            continue
+        lines.append(f"| {r['device']} | {r['integrator']} | {r['threads'] or 'all'} | "
+                     f"{r['particles']:,} | {r['steps']} | {r['wall_s']:.2f} | "
+                     f"{r['rate']:.3g} | {r['compile_s']:.1f} |")
+    b = res.get("blade_cell")
+    if b:
+        lines += ["", "## Coupled 3-D blade cell", ""]
+        if "error" in b:
+            lines.append(f"error: {b}")
+        else:
+            st = b.get("status", {})
+            lines.append(f"cosim run to t = {b['end_time']} s: rc {b['rc']}, wall {b['wall_s']:.1f}"
+                         f" s (run status: {st.get('state')}, its wall {st.get('wall_s')}); "
+                         f"the fluid alone: {b['alone_steps']} steps in "
+                         f"{b['alone_wall_s']:.1f} s ({b['particles']:,} particles).")
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"),
+                    help="folder for gpu.json / gpu.md (default benchmarks/results)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny sizes and steps: checks the script (under the simulator)")
+    ap.add_argument("--skip-blade", action="store_true", help="leave out part 5")
+    a = ap.parse_args()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = {"written": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+    def save():
+        (out / "gpu.json").write_text(json.dumps(res, indent=1))
+        (out / "gpu.md").write_text(report(res))
+
+    smoke = a.smoke
+    res["device"] = _run_part("device_part", {}, 120)
+    save()
+    names = ["periodic_box"] if smoke else ["periodic_box", "dam_break_2d", "flume_verlet",
+                                            "body_dynamic", "dam_break_3d",
+                                            "loss_and_nonfinite"]
+    res["scenes"] = _run_part("scenes_part", {"names": names}, 900 if smoke else 180)
+    save()
+    res["throughput"] = []
+    runs = ([dict(device="cuda", dp=0.1, integrator="symplectic", threads=1, warm=1,
+                  min_steps=1, seconds=0.0)] if smoke else
+            [dict(device="cuda", dp=0.0085, integrator="symplectic", threads=0, warm=20,
+                  min_steps=50, seconds=20.0),
+             dict(device="cuda", dp=0.0085, integrator="verlet", threads=0, warm=20,
+                  min_steps=50, seconds=15.0),
+             dict(device="cuda", dp=DP_1M7, integrator="symplectic", threads=0, warm=5,
+                  min_steps=10, seconds=40.0),
+             dict(device="cpu", dp=0.0085, integrator="symplectic", threads=0, warm=2,
+                  min_steps=3, seconds=20.0)])
+    for spec in runs:
+        r = _run_part("throughput_part", spec, 900 if smoke else 200)
+        res["throughput"].append(dict(spec, **r))
+        save()
+        print(report(res).splitlines()[-1], flush=True)
+    if not (smoke or a.skip_blade):
+        res["blade_cell"] = _run_part("blade_part", {"out": str(out), "end_time": 0.05,
+                                                      "timeout": 240}, 300)
+        save()
+    print(report(res))
+
+
+if __name__ == "__main__":
+    main()
