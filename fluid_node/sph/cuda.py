@@ -40,7 +40,11 @@ except Exception as e:   # numba-cuda absent, or its runtime library missing
     cuda = None
     _IMPORT_ERROR = f"{type(e).__name__}: {e}"
 
-THREADS = int(os.environ.get("COSIM_CUDA_THREADS", "128"))   # threads per block
+# threads per block: 128 on a GPU; under the simulator every thread of a block is a Python
+# thread contending for the GIL, and 16 ran the 3-D test scene 2-5x faster than 128 (no
+# kernel here uses shared memory or block synchronisation, so the results do not depend on it)
+THREADS = int(os.environ.get("COSIM_CUDA_THREADS", "16" if os.environ.get(
+    "NUMBA_ENABLE_CUDASIM", "0") not in ("", "0") else "128"))
 # numba-cuda's on-disk cache was not tried on a GPU here with these kernels (closures over
 # feature constants, calling device functions): off by default, so that a first GPU run
 # cannot fail on it; COSIM_CUDA_CACHE=1 turns it on. Compile time is reported apart
@@ -824,7 +828,7 @@ class CudaStep:
             reorder = self._bin
         m = self.ncells + 1
         zero[_blocks(m), THREADS](self.counts, m)
-        zero[1, THREADS](self.flags, 3)
+        zero[_blocks(3), THREADS](self.flags, 3)
         cells[_blocks(n), THREADS](n, self.S, self.dmin, self.dmax, self.icell, self.ng,
                                    self.lg, self.cell, self.counts, self.flags)
         chunk_sums[_blocks(self._nchunks), THREADS](self.counts, m, self._chunk, self._sums)

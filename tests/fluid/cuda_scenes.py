@@ -166,11 +166,11 @@ def scene_body_dynamic():
 
 
 def scene_dam_break_3d():
-    """3-D, periodic in y, DBC walls (one layer: the simulator's time goes with the
-    particle count)."""
-    a, w = 0.25, 4.6
-    sec = dam_break_3d(a=a, res=2, width=w, boxes=[
-        dict(min=[0.0, 0.0, 0.0], max=[4.5 * a, w * a, 2.5 * a], layers=1,
+    """3-D, periodic in y, DBC walls, Verlet (one wall layer, a short tank and one force
+    evaluation per step: the simulator's time goes with the pairs evaluated)."""
+    a, w, length = 0.25, 4.6, 3.0
+    sec = dam_break_3d(a=a, res=2, width=w, length=length, integrator="verlet", boxes=[
+        dict(min=[0.0, 0.0, 0.0], max=[length * a, w * a, 2.5 * a], layers=1,
              open=["y-", "y+", "z+"])])
     return compare(sec, 2)
 

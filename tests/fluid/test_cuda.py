@@ -69,6 +69,24 @@ def test_cuda_drops_lost_particles_and_stops_on_non_finite(scenes):
 
 @needs_numba_cuda
 @pytest.mark.slow
+def test_results_do_not_depend_on_the_block_size():
+    """Blocks of 3 threads (the default is 16 under the simulator, 128 on a GPU): a kernel
+    that assumed a block covers its small arrays would show here (one did: the binning's
+    three counters were cleared by a one-block launch)."""
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1", COSIM_CUDA_THREADS="3")
+    r = subprocess.run([sys.executable, "-m", "tests.fluid.cuda_scenes", "periodic_box",
+                        "loss_and_nonfinite"], cwd=ROOT, env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    box = res["periodic_box"]
+    assert box["same_order"] and box["counts_equal"]
+    assert max(box["gaps"].values()) <= TOL
+    assert res["loss_and_nonfinite"]["lost"] == [1, 1]
+
+
+@needs_numba_cuda
+@pytest.mark.slow
 def test_every_kernel_compiles_to_ptx_for_sm90():
     """numba-cuda's compiler (not the simulator) accepts every kernel, for each branch set
     the solver can ask for: 2-D and 3-D, each viscosity and diffusion model, periodic axes,
