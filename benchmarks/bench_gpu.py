@@ -1,7 +1,12 @@
 """GPU benchmark of the CUDA path (fluid.device = "cuda", issue 14): one prepared call.
 
-    python benchmarks/bench_gpu.py --out "$OUT"            # on a GPU machine, under 10 min
+    python benchmarks/bench_gpu.py --out "$OUT"            # on a GPU machine: parts 1-4
+    python benchmarks/bench_gpu.py --out "$OUT" --blade    # part 5, a second call
     NUMBA_ENABLE_CUDASIM=1 python benchmarks/bench_gpu.py --smoke   # here: the script's check
+
+Each call fits the device tool's 10-minute command limit: the parts' own limits add up to
+540 s (parts 1-4) and 330 s (part 5), and a part that runs out is recorded as such while
+the others' figures stay.
 
 What it measures, each part in its own process (so one failure does not lose the rest) and
 time-boxed; the figures go to <out>/gpu.json and gpu.md as they come:
@@ -207,7 +212,8 @@ def main():
                     help="folder for gpu.json / gpu.md (default benchmarks/results)")
     ap.add_argument("--smoke", action="store_true",
                     help="tiny sizes and steps: checks the script (under the simulator)")
-    ap.add_argument("--skip-blade", action="store_true", help="leave out part 5")
+    ap.add_argument("--blade", action="store_true",
+                    help="run part 5 only (the coupled 3-D blade cell), adding to gpu.json")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -218,33 +224,43 @@ def main():
         (out / "gpu.md").write_text(report(res))
 
     smoke = a.smoke
-    res["device"] = _run_part("device_part", {}, 120)
+    if a.blade:   # part 5 only, beside what an earlier call wrote
+        old = out / "gpu.json"
+        if old.exists():
+            res = dict(json.loads(old.read_text()), written=res["written"])
+        res["blade_cell"] = _run_part("blade_part", {"out": str(out), "end_time": 0.05,
+                                                      "timeout": 270}, 330)
+        save()
+        print(report(res))
+        return
+    res["device"] = _run_part("device_part", {}, 40)
     save()
-    names = ["periodic_box"] if smoke else ["periodic_box", "dam_break_2d", "flume_verlet",
-                                            "body_dynamic", "dam_break_3d",
-                                            "loss_and_nonfinite"]
-    res["scenes"] = _run_part("scenes_part", {"names": names}, 900 if smoke else 180)
-    save()
+    # two processes, so that a slow first compile loses at most half of the comparisons
+    names = [["periodic_box"]] if smoke else [
+        ["periodic_box", "sps_box", "point_forces", "loss_and_nonfinite"],
+        ["dam_break_2d", "flume_verlet", "body_dynamic", "dam_break_3d"]]
+    res["scenes"] = {}
+    for group in names:
+        r = _run_part("scenes_part", {"names": group}, 900 if smoke else 60)
+        res["scenes"].update(r if "error" not in r else {", ".join(group): r})
+        save()
     res["throughput"] = []
-    runs = ([dict(device="cuda", dp=0.1, integrator="symplectic", threads=1, warm=1,
-                  min_steps=1, seconds=0.0)] if smoke else
-            [dict(device="cuda", dp=0.0085, integrator="symplectic", threads=0, warm=20,
-                  min_steps=50, seconds=20.0),
-             dict(device="cuda", dp=0.0085, integrator="verlet", threads=0, warm=20,
-                  min_steps=50, seconds=15.0),
-             dict(device="cuda", dp=DP_1M7, integrator="symplectic", threads=0, warm=5,
-                  min_steps=10, seconds=40.0),
-             dict(device="cpu", dp=0.0085, integrator="symplectic", threads=0, warm=2,
-                  min_steps=3, seconds=20.0)])
-    for spec in runs:
-        r = _run_part("throughput_part", spec, 900 if smoke else 200)
+    # (spec, time limit [s]): 171 k particles build in seconds, 1.7 M in about a minute
+    runs = ([(dict(device="cuda", dp=0.1, integrator="symplectic", threads=1, warm=1,
+                   min_steps=1, seconds=0.0), 900)] if smoke else
+            [(dict(device="cuda", dp=0.0085, integrator="symplectic", threads=0, warm=20,
+                   min_steps=50, seconds=20.0), 90),
+             (dict(device="cuda", dp=0.0085, integrator="verlet", threads=0, warm=20,
+                   min_steps=50, seconds=15.0), 80),
+             (dict(device="cuda", dp=DP_1M7, integrator="symplectic", threads=0, warm=5,
+                   min_steps=10, seconds=30.0), 150),
+             (dict(device="cpu", dp=0.0085, integrator="symplectic", threads=0, warm=2,
+                   min_steps=3, seconds=15.0), 60)])
+    for spec, limit in runs:
+        r = _run_part("throughput_part", spec, limit)
         res["throughput"].append(dict(spec, **r))
         save()
         print(report(res).splitlines()[-1], flush=True)
-    if not (smoke or a.skip_blade):
-        res["blade_cell"] = _run_part("blade_part", {"out": str(out), "end_time": 0.05,
-                                                      "timeout": 240}, 300)
-        save()
     print(report(res))
 
 

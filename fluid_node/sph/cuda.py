@@ -28,6 +28,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import physics as ph
+from . import scheme as sc
 from .scheme import (BODY, DDT_FOURTAKAS, DDT_MOLTENI, FLUID, P_ALPHA_H_CS, P_B, P_BFAC,
                      P_BLIN, P_CGRAD, P_ETA2, P_FOUR_H2, P_FOUR_NU, P_GX, P_GY, P_GZ,
                      P_HCONST, P_HYD, P_INV_H, P_KH_CS, P_MASS, P_RHO0, P_SMAG, P_WALPHA,
@@ -78,20 +79,22 @@ def _blocks(n: int) -> int:
 
 @lru_cache(maxsize=None)
 def _device_terms():
-    """physics.py's pair terms as CUDA device functions, from the same Python source."""
+    """physics.py's pair terms (and scheme.py's periodic cell wrap) as CUDA device
+    functions, from the same Python source."""
     dev = cuda.jit(device=True)
     return (dev(ph.wendland_t3.py_func), dev(ph.tait_pressure.py_func),
             dev(ph.density_rate.py_func), dev(ph.diffusion_molteni.py_func),
             dev(ph.diffusion_fourtakas.py_func), dev(ph.pressure_gradient.py_func),
             dev(ph.artificial_viscosity.py_func), dev(ph.laminar_viscosity.py_func),
-            dev(ph.sps_tau.py_func), dev(ph.wendland_w.py_func))
+            dev(ph.sps_tau.py_func), dev(ph.wendland_w.py_func),
+            dev(sc._wrap_cell.py_func))
 
 
 @lru_cache(maxsize=None)
 def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
     """The gather kernel for one feature set: thread a sums a's terms over its neighbours."""
     (wendland_t3, _, density_rate, diffusion_molteni, diffusion_fourtakas, pressure_gradient,
-     artificial_viscosity, laminar_viscosity, _, _) = _device_terms()
+     artificial_viscosity, laminar_viscosity, _, _, wrap_cell) = _device_terms()
     TWO_D = dim == 2
     VISC, DDT = visc, ddt
     SPS = visc == VISC_LAMINAR_SPS
@@ -160,30 +163,18 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
         gxz = 0.0
         gyz = 0.0
         for oz in range(-R, R + 1):
-            cz = cza + oz
-            shz = 0.0
-            if cz < 0 or cz >= nz:
-                if not PZ:
-                    continue
-                shz = lg[2] if cz < 0 else -lg[2]
-                cz = cz % nz
+            cz, shz = wrap_cell(cza + oz, nz, PZ, lg[2])
+            if cz < 0:
+                continue
             for oy in range(-RY, RY + 1):
-                cy = cya + oy
-                shy = 0.0
-                if cy < 0 or cy >= ny:
-                    if not PY:
-                        continue
-                    shy = lg[1] if cy < 0 else -lg[1]
-                    cy = cy % ny
+                cy, shy = wrap_cell(cya + oy, ny, PY, lg[1])
+                if cy < 0:
+                    continue
                 row = (cz * ny + cy) * nx
                 for ox in range(-R, R + 1):
-                    cx = cxa + ox
-                    shx = 0.0
-                    if cx < 0 or cx >= nx:
-                        if not PX:
-                            continue
-                        shx = lg[0] if cx < 0 else -lg[0]
-                        cx = cx % nx
+                    cx, shx = wrap_cell(cxa + ox, nx, PX, lg[0])
+                    if cx < 0:
+                        continue
                     xi = xa + shx
                     yi = ya + shy
                     zi = za + shz
@@ -438,99 +429,43 @@ def _binning(px, py, pz):
 
 @lru_cache(maxsize=None)
 def _step_kernels():
-    """Integrators, time-step inputs, bodies and damping: one thread per particle, the
-    reductions (density range, speed, non-finite count) by atomics."""
+    """Integrators, time-step inputs, bodies and damping: one thread per particle running
+    scheme.py's per-particle functions, the reductions (density range, speed, non-finite
+    count) by atomics."""
+    dev = cuda.jit(device=True)
+    predict_row, correct_row, verlet_row, damp_row, place_body_row, body_force_row = (
+        dev(f.py_func) for f in (sc.predict_row, sc.correct_row, sc.verlet_row, sc.damp_row,
+                                 sc.place_body_row, sc.body_force_row))
+    ROW_FLUID, ROW_BAD = sc.ROW_FLUID, sc.ROW_BAD
 
     @cuda.jit(cache=CACHE)
     def predictor(S, S0, A, kind, n, dt, rho0):
         i = cuda.grid(1)
-        if i >= n:
-            return
-        h = 0.5 * dt
-        for k in range(7):
-            S0[i, k] = S[i, k]
-        rho = S[i, 6] + h * A[i, 3]
-        if kind[i] == FLUID:
-            for k in range(3):
-                S[i, k] += h * S[i, 3 + k]
-                S[i, 3 + k] += h * A[i, k]
-            S[i, 6] = rho
-        else:
-            S[i, 6] = rho if rho > rho0 else rho0
-            if kind[i] == BODY:
-                for k in range(3):
-                    S[i, k] += h * S[i, 3 + k]
+        if i < n:
+            predict_row(S, S0, A, kind, i, dt, rho0)
 
     @cuda.jit(device=True)
-    def _reduce(red, bad, rho, v2, ok):
-        if not ok:
+    def _reduce(red, bad, code, rho, v2):
+        if code == ROW_BAD:
             cuda.atomic.add(bad, 0, 1)
-            return
-        cuda.atomic.min(red, 0, rho)
-        cuda.atomic.max(red, 1, rho)
-        cuda.atomic.max(red, 2, v2)
+        elif code == ROW_FLUID:
+            cuda.atomic.min(red, 0, rho)
+            cuda.atomic.max(red, 1, rho)
+            cuda.atomic.max(red, 2, v2)
 
     @cuda.jit(cache=CACHE)
     def corrector(S, S0, A, kind, n, dt, rho0, red, bad):
         i = cuda.grid(1)
-        if i >= n:
-            return
-        eps = -(A[i, 3] / S[i, 6]) * dt
-        rho = S0[i, 6] * (2.0 - eps) / (2.0 + eps)
-        if kind[i] == FLUID:
-            v2 = 0.0
-            for k in range(3):
-                v1 = S0[i, 3 + k] + dt * A[i, k]
-                S[i, k] = S0[i, k] + 0.5 * dt * (S0[i, 3 + k] + v1)
-                S[i, 3 + k] = v1
-                v2 += v1 * v1
-            S[i, 6] = rho
-            _reduce(red, bad, rho, v2, math.isfinite(v2) and math.isfinite(rho)
-                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2]))
-        else:
-            if not math.isfinite(rho):
-                cuda.atomic.add(bad, 0, 1)
-            S[i, 6] = rho if rho > rho0 else rho0
-            if kind[i] == BODY:
-                for k in range(3):
-                    S[i, k] = S0[i, k] + dt * S0[i, 3 + k]
+        if i < n:
+            code, rho, v2 = correct_row(S, S0, A, kind, i, dt, rho0)
+            _reduce(red, bad, code, rho, v2)
 
     @cuda.jit(cache=CACHE)
     def verlet(S, S0, A, kind, n, dt, rho0, corrective, red, bad):
         i = cuda.grid(1)
-        if i >= n:
-            return
-        half_dt2 = 0.5 * dt * dt
-        rho_n = S[i, 6]
-        if corrective:
-            rho = rho_n + dt * A[i, 3]
-        else:
-            rho = S0[i, 6] + 2.0 * dt * A[i, 3]
-        S0[i, 6] = rho_n
-        if kind[i] == FLUID:
-            v2 = 0.0
-            for k in range(3):
-                v_n = S[i, 3 + k]
-                if corrective:
-                    v1 = v_n + dt * A[i, k]
-                else:
-                    v1 = S0[i, 3 + k] + 2.0 * dt * A[i, k]
-                S0[i, 3 + k] = v_n
-                S[i, k] += dt * v_n + half_dt2 * A[i, k]
-                S[i, 3 + k] = v1
-                v2 += v1 * v1
-            S[i, 6] = rho
-            _reduce(red, bad, rho, v2, math.isfinite(v2) and math.isfinite(rho)
-                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2]))
-        else:
-            if not math.isfinite(rho):
-                cuda.atomic.add(bad, 0, 1)
-            S[i, 6] = rho if rho > rho0 else rho0
-            for k in range(3):
-                S0[i, 3 + k] = S[i, 3 + k]
-            if kind[i] == BODY:
-                for k in range(3):
-                    S[i, k] += dt * S[i, 3 + k]
+        if i < n:
+            code, rho, v2 = verlet_row(S, S0, A, kind, i, dt, rho0, corrective)
+            _reduce(red, bad, code, rho, v2)
 
     @cuda.jit(cache=CACHE)
     def dt_inputs(A, kind, n, red, bad):
@@ -550,40 +485,21 @@ def _step_kernels():
     def set_body_motion(S, kind, ids, n, id0, pos, vel, found):
         k = cuda.grid(1)
         if k < n and kind[k] == BODY:
-            j = ids[k] - id0
-            for c in range(3):
-                S[k, c] = pos[j, c]
-                S[k, 3 + c] = vel[j, c]
+            place_body_row(S, ids, k, id0, pos, vel)
             cuda.atomic.add(found, 0, 1)
 
     @cuda.jit(cache=CACHE)
     def body_forces(A, kind, ids, n, id0, m, out, found):
         k = cuda.grid(1)
         if k < n and kind[k] == BODY:
-            j = ids[k] - id0
-            for c in range(3):
-                out[j, c] = m * A[k, c]
+            body_force_row(A, ids, k, id0, m, out)
             cuda.atomic.add(found, 0, 1)
 
     @cuda.jit(cache=CACHE)
     def damping(S, kind, n, dt, zones):
         i = cuda.grid(1)
-        if i >= n or kind[i] != FLUID:
-            return
-        for z in range(zones.shape[0]):
-            ax = int(zones[z, 0])
-            x0 = zones[z, 1]
-            f = (S[i, ax] - x0) / (zones[z, 2] - x0)
-            if f <= 0.0:
-                continue
-            if f > 1.0:
-                f = 1.0
-            r = 1.0 - dt * zones[z, 3] * f * f
-            if r < 0.0:
-                r = 0.0
-            S[i, 3] *= r
-            S[i, 4] *= r
-            S[i, 5] *= r
+        if i < n and kind[i] == FLUID:
+            damp_row(S, i, dt, zones)
 
     sps_tau = _device_terms()[8]
 
@@ -615,7 +531,7 @@ def _points(px, py, pz):
     """Kernels at points (one thread per point): the Shepard interpolation of the probes
     and of sample_velocity, and the spreading of point forces (scheme.interpolate and
     spread_point_forces on the CPU)."""
-    wendland_w = _device_terms()[9]
+    wendland_w, wrap_cell = _device_terms()[9:11]
     PER = (bool(px), bool(py), bool(pz))
     PX, PY, PZ = PER
 
@@ -650,29 +566,17 @@ def _points(px, py, pz):
         if ix < 0 or iy < 0 or iz < 0:
             return sw, sp, svx, svy, svz
         for oz in range(-REACH, REACH + 1):
-            cz = iz + oz
-            shz = 0.0
-            if cz < 0 or cz >= nz:
-                if not PZ:
-                    continue
-                shz = lg[2] if cz < 0 else -lg[2]
-                cz = cz % nz
+            cz, shz = wrap_cell(iz + oz, nz, PZ, lg[2])
+            if cz < 0:
+                continue
             for oy in range(-REACH, REACH + 1):
-                cy = iy + oy
-                shy = 0.0
-                if cy < 0 or cy >= ny:
-                    if not PY:
-                        continue
-                    shy = lg[1] if cy < 0 else -lg[1]
-                    cy = cy % ny
+                cy, shy = wrap_cell(iy + oy, ny, PY, lg[1])
+                if cy < 0:
+                    continue
                 for ox in range(-REACH, REACH + 1):
-                    cx = ix + ox
-                    shx = 0.0
-                    if cx < 0 or cx >= nx:
-                        if not PX:
-                            continue
-                        shx = lg[0] if cx < 0 else -lg[0]
-                        cx = cx % nx
+                    cx, shx = wrap_cell(ix + ox, nx, PX, lg[0])
+                    if cx < 0:
+                        continue
                     c = cx + nx * (cy + ny * cz)
                     for b in range(cstart[c], cstart[c + 1]):
                         if kind[b] != FLUID:
@@ -793,7 +697,7 @@ class CudaStep:
         self.found = cuda.device_array(1, np.int64)
         self.body_pos = cuda.device_array((max(n_bodies, 1), 3))
         self.body_vel = cuda.device_array((max(n_bodies, 1), 3))
-        self.body_force = cuda.device_array((max(n_bodies, 1), 3))
+        self.body_force = cuda.to_device(np.zeros((max(n_bodies, 1), 3)))
         self.zones = None if damping_zones is None else todev(np.asarray(damping_zones, float))
 
     # -------------------------------------------------------------- host <-> device

@@ -778,26 +778,137 @@ def _make_bin_sort(px, py, pz):
     return bin_sort
 
 
+# ---------------------------------------------------------------- per-particle updates
+# One particle's update, written once for both targets: the CPU kernels below loop over the
+# particles and the CUDA kernels (cuda.py) run one particle per thread, compiling these
+# functions from their Python source. Row codes of the step functions, for the reductions:
+ROW_FLUID, ROW_BAD, ROW_BOUND = 0, 1, 2   # finite fluid, any non-finite, finite boundary
+
+
+@nb.njit(cache=True, inline="always")
+def predict_row(S, S0, A, kind, i, dt, rho0):
+    """Half step with the forces at t^n: r, v, rho to t^{n+1/2}; keeps t^n in S0."""
+    h = 0.5 * dt
+    for k in range(7):
+        S0[i, k] = S[i, k]
+    rho = S[i, 6] + h * A[i, 3]
+    if kind[i] == FLUID:
+        for k in range(3):
+            S[i, k] += h * S[i, 3 + k]
+            S[i, 3 + k] += h * A[i, k]
+        S[i, 6] = rho
+    else:
+        # DBC: boundary density may not fall below rho0 (it would attract fluid)
+        S[i, 6] = rho if rho > rho0 else rho0
+        if kind[i] == BODY:   # prescribed velocity, held over the step
+            for k in range(3):
+                S[i, k] += h * S[i, 3 + k]
+
+
+@nb.njit(cache=True, inline="always")
+def correct_row(S, S0, A, kind, i, dt, rho0):
+    """Full step with the forces at t^{n+1/2} (DualSPHysics' symplectic corrector).
+    Returns (row code, fluid density, fluid speed^2)."""
+    eps = -(A[i, 3] / S[i, 6]) * dt
+    rho = S0[i, 6] * (2.0 - eps) / (2.0 + eps)
+    if kind[i] == FLUID:
+        v2 = 0.0
+        for k in range(3):
+            v1 = S0[i, 3 + k] + dt * A[i, k]
+            S[i, k] = S0[i, k] + 0.5 * dt * (S0[i, 3 + k] + v1)
+            S[i, 3 + k] = v1
+            v2 += v1 * v1
+        S[i, 6] = rho
+        ok = math.isfinite(v2) and math.isfinite(rho) and \
+            math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])
+        return (ROW_FLUID if ok else ROW_BAD), rho, v2
+    code = ROW_BOUND if math.isfinite(rho) else ROW_BAD
+    S[i, 6] = rho if rho > rho0 else rho0
+    if kind[i] == BODY:
+        for k in range(3):
+            S[i, k] = S0[i, k] + dt * S0[i, 3 + k]
+    return code, rho, 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def verlet_row(S, S0, A, kind, i, dt, rho0, corrective):
+    """One particle's Verlet step (see verlet). Returns (row code, density, speed^2)."""
+    half_dt2 = 0.5 * dt * dt
+    rho_n = S[i, 6]
+    if corrective:
+        rho = rho_n + dt * A[i, 3]
+    else:
+        rho = S0[i, 6] + 2.0 * dt * A[i, 3]
+    S0[i, 6] = rho_n
+    if kind[i] == FLUID:
+        v2 = 0.0
+        for k in range(3):
+            v_n = S[i, 3 + k]
+            if corrective:
+                v1 = v_n + dt * A[i, k]
+            else:
+                v1 = S0[i, 3 + k] + 2.0 * dt * A[i, k]
+            S0[i, 3 + k] = v_n
+            S[i, k] += dt * v_n + half_dt2 * A[i, k]
+            S[i, 3 + k] = v1
+            v2 += v1 * v1
+        S[i, 6] = rho
+        ok = math.isfinite(v2) and math.isfinite(rho) and \
+            math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])
+        return (ROW_FLUID if ok else ROW_BAD), rho, v2
+    code = ROW_BOUND if math.isfinite(rho) else ROW_BAD
+    # DBC: boundary density may not fall below rho0 (it would attract fluid)
+    S[i, 6] = rho if rho > rho0 else rho0
+    for k in range(3):
+        S0[i, 3 + k] = S[i, 3 + k]
+    if kind[i] == BODY:   # prescribed velocity, held over the step
+        for k in range(3):
+            S[i, k] += dt * S[i, 3 + k]
+    return code, rho, 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def damp_row(S, i, dt, zones):
+    """DualSPHysics-style velocity damping of one fluid particle (see apply_damping)."""
+    for z in range(zones.shape[0]):
+        ax = int(zones[z, 0])
+        x0 = zones[z, 1]
+        f = (S[i, ax] - x0) * (1.0 / (zones[z, 2] - x0))
+        if f <= 0.0:
+            continue
+        if f > 1.0:
+            f = 1.0
+        r = 1.0 - (dt * zones[z, 3]) * f * f
+        if r < 0.0:
+            r = 0.0
+        S[i, 3] *= r
+        S[i, 4] *= r
+        S[i, 5] *= r
+
+
+@nb.njit(cache=True, inline="always")
+def place_body_row(S, ids, k, id0, pos, vel):
+    """Body particle k to row ids[k] - id0 of pos / vel."""
+    j = ids[k] - id0
+    for c in range(3):
+        S[k, c] = pos[j, c]
+        S[k, 3 + c] = vel[j, c]
+
+
+@nb.njit(cache=True, inline="always")
+def body_force_row(A, ids, k, id0, m, out):
+    """out[ids[k] - id0] = m a of body particle k (gravity excluded)."""
+    j = ids[k] - id0
+    for c in range(3):
+        out[j, c] = m * A[k, c]
+
+
 # ---------------------------------------------------------------- symplectic integration
 @nb.njit(cache=True, nogil=True)
 def predictor(S, S0, A, kind, n, dt, rho0):
     """Half step with the forces at t^n: r, v, rho to t^{n+1/2}; keeps t^n in S0."""
-    h = 0.5 * dt
     for i in range(n):
-        for k in range(7):
-            S0[i, k] = S[i, k]
-        rho = S[i, 6] + h * A[i, 3]
-        if kind[i] == FLUID:
-            for k in range(3):
-                S[i, k] += h * S[i, 3 + k]
-                S[i, 3 + k] += h * A[i, k]
-            S[i, 6] = rho
-        else:
-            # DBC: boundary density may not fall below rho0 (it would attract fluid)
-            S[i, 6] = rho if rho > rho0 else rho0
-            if kind[i] == BODY:   # prescribed velocity, held over the step
-                for k in range(3):
-                    S[i, k] += h * S[i, 3 + k]
+        predict_row(S, S0, A, kind, i, dt, rho0)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -809,33 +920,16 @@ def corrector(S, S0, A, kind, n, dt, rho0):
     v2max = 0.0
     bad = 0
     for i in range(n):
-        eps = -(A[i, 3] / S[i, 6]) * dt
-        rho = S0[i, 6] * (2.0 - eps) / (2.0 + eps)
-        if kind[i] == FLUID:
-            v2 = 0.0
-            for k in range(3):
-                v1 = S0[i, 3 + k] + dt * A[i, k]
-                S[i, k] = S0[i, k] + 0.5 * dt * (S0[i, 3 + k] + v1)
-                S[i, 3 + k] = v1
-                v2 += v1 * v1
-            S[i, 6] = rho
-            if not (math.isfinite(v2) and math.isfinite(rho)
-                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])):
-                bad += 1
-                continue
+        code, rho, v2 = correct_row(S, S0, A, kind, i, dt, rho0)
+        if code == ROW_BAD:
+            bad += 1
+        elif code == ROW_FLUID:
             if rho < rmin:
                 rmin = rho
             if rho > rmax:
                 rmax = rho
             if v2 > v2max:
                 v2max = v2
-        else:
-            if not math.isfinite(rho):
-                bad += 1
-            S[i, 6] = rho if rho > rho0 else rho0
-            if kind[i] == BODY:
-                for k in range(3):
-                    S[i, k] = S0[i, k] + dt * S0[i, 3 + k]
     return rmin, rmax, v2max, bad
 
 
@@ -855,47 +949,17 @@ def verlet(S, S0, A, kind, n, dt, rho0, corrective):
     rmax = -np.inf
     v2max = 0.0
     bad = 0
-    half_dt2 = 0.5 * dt * dt
     for i in range(n):
-        rho_n = S[i, 6]
-        if corrective:
-            rho = rho_n + dt * A[i, 3]
-        else:
-            rho = S0[i, 6] + 2.0 * dt * A[i, 3]
-        S0[i, 6] = rho_n
-        if kind[i] == FLUID:
-            v2 = 0.0
-            for k in range(3):
-                v_n = S[i, 3 + k]
-                if corrective:
-                    v1 = v_n + dt * A[i, k]
-                else:
-                    v1 = S0[i, 3 + k] + 2.0 * dt * A[i, k]
-                S0[i, 3 + k] = v_n
-                S[i, k] += dt * v_n + half_dt2 * A[i, k]
-                S[i, 3 + k] = v1
-                v2 += v1 * v1
-            S[i, 6] = rho
-            if not (math.isfinite(v2) and math.isfinite(rho)
-                    and math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])):
-                bad += 1
-                continue
+        code, rho, v2 = verlet_row(S, S0, A, kind, i, dt, rho0, corrective)
+        if code == ROW_BAD:
+            bad += 1
+        elif code == ROW_FLUID:
             if rho < rmin:
                 rmin = rho
             if rho > rmax:
                 rmax = rho
             if v2 > v2max:
                 v2max = v2
-        else:
-            if not math.isfinite(rho):
-                bad += 1
-            # DBC: boundary density may not fall below rho0 (it would attract fluid)
-            S[i, 6] = rho if rho > rho0 else rho0
-            for k in range(3):
-                S0[i, 3 + k] = S[i, 3 + k]
-            if kind[i] == BODY:   # prescribed velocity, held over the step
-                for k in range(3):
-                    S[i, k] += dt * S[i, 3 + k]
     return rmin, rmax, v2max, bad
 
 
@@ -908,10 +972,7 @@ def set_body_motion(S, kind, ids, n, id0, pos, vel):
     found = 0
     for k in range(n):
         if kind[k] == BODY:
-            j = ids[k] - id0
-            for c in range(3):
-                S[k, c] = pos[j, c]
-                S[k, 3 + c] = vel[j, c]
+            place_body_row(S, ids, k, id0, pos, vel)
             found += 1
     return found
 
@@ -923,9 +984,7 @@ def body_forces(A, kind, ids, n, id0, m, out):
     found = 0
     for k in range(n):
         if kind[k] == BODY:
-            j = ids[k] - id0
-            for c in range(3):
-                out[j, c] = m * A[k, c]
+            body_force_row(A, ids, k, id0, m, out)
             found += 1
     return found
 
@@ -937,25 +996,9 @@ def apply_damping(S, kind, n, dt, zones):
     f = (c - start) / (end - start) (distance into the zone over its length; end < start
     runs the other way); where f > 0: v *= max(0, 1 - dt redumax min(f, 1)^2). Called after
     the corrector, on the velocities the next step starts from."""
-    for z in range(zones.shape[0]):
-        ax = int(zones[z, 0])
-        x0 = zones[z, 1]
-        inv_len = 1.0 / (zones[z, 2] - x0)
-        rdt = dt * zones[z, 3]
-        for i in range(n):
-            if kind[i] != FLUID:
-                continue
-            f = (S[i, ax] - x0) * inv_len
-            if f <= 0.0:
-                continue
-            if f > 1.0:
-                f = 1.0
-            r = 1.0 - rdt * f * f
-            if r < 0.0:
-                r = 0.0
-            S[i, 3] *= r
-            S[i, 4] *= r
-            S[i, 5] *= r
+    for i in range(n):
+        if kind[i] == FLUID:
+            damp_row(S, i, dt, zones)
 
 
 @nb.njit(cache=True)

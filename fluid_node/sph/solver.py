@@ -771,8 +771,10 @@ class FluidSolver:
     def _interact(self):
         if self._gpu is not None:
             self._gpu.interact(self.n)   # and the SPS stress update
-            if self._point_forces is not None and len(self._point_forces[0]):
-                self._point_dry = self._gpu.spread_point_forces(*self._point_forces)
+            self._host_stale = True
+            if self._point_forces is not None:
+                pts, f = self._point_forces
+                self._point_dry = self._gpu.spread_point_forces(pts, f) if len(pts) else 0
             return
         self._update_walls()
         self.k.interact(self.n, self.threads, self.S, self.kind, self._cstart, self._ng,
@@ -855,6 +857,7 @@ class FluidSolver:
             return
         if self._gpu is not None:
             self._gpu.predictor(self.n, dt)
+            self._host_stale = True
         else:
             self.k.predictor(self.S, self.S0, self.A, self.kind, self.n, dt, self.rho0)
         self._bin(with_s0=True)
@@ -869,6 +872,8 @@ class FluidSolver:
         if dt is None:
             raise RuntimeError("finish_step() without begin_step()")
         k = self.k
+        if self._gpu is not None:   # the device's state moves on below
+            self._host_stale = True
         if self._verlet:
             corrective = self._verlet_left == 0
             self._verlet_left = self._verlet_steps - 1 if corrective else self._verlet_left - 1

@@ -6,6 +6,7 @@ the simulator (python -m tests.fluid.cuda_scenes)."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 
@@ -24,9 +25,21 @@ def _by_id(s):
 
 
 def _gap(a, b):
-    """Largest difference over the field's largest magnitude (0 if both are zero)."""
-    scale = max(float(np.abs(a).max()), float(np.abs(b).max()), 1e-300)
-    return float(np.abs(a - b).max()) / scale
+    """Largest difference over the field's largest magnitude, column by column (0 if both
+    are zero); NaN counts as equal only where both sides have it, else the gap is inf."""
+    a = np.asarray(a, float).reshape(len(np.atleast_1d(a)), -1)
+    b = np.asarray(b, float).reshape(a.shape)
+    nan_a, nan_b = np.isnan(a), np.isnan(b)
+    if (nan_a != nan_b).any():
+        return math.inf
+    gap = 0.0
+    for c in range(a.shape[1]):
+        keep = ~nan_a[:, c]
+        x, y = a[keep, c], b[keep, c]
+        if x.size:
+            scale = max(float(np.abs(x).max()), float(np.abs(y).max()), 1e-300)
+            gap = max(gap, float(np.abs(x - y).max()) / scale)
+    return gap
 
 
 def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=False,
@@ -49,7 +62,7 @@ def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=Fal
         gpu._sync_host()   # its ids in the device's present order
         oc, og = np.argsort(cpu.ids[:cpu.n]), np.argsort(gpu.ids[:gpu.n])
         gaps["acceleration"] = max(gaps["acceleration"],
-                                   _gap(cpu.A[:cpu.n][oc, :4], gpu._gpu.forces(gpu.n)[og, :4]))
+                                   _gap(cpu.A[:cpu.n][oc, :5], gpu._gpu.forces(gpu.n)[og, :5]))
         cpu.step(dt)
         gpu.step(dt)
         a, ida = _by_id(cpu)
@@ -103,6 +116,10 @@ def scene_periodic_box():
         if k == 0:
             tok = s.save_state()
             tok["S"][:, 3:6] = v[s.ids[:s.n]]
+            # shifted so that the outermost particles lie 0.3 mm inside the x and z faces:
+            # they cross within the first steps and are wrapped by the binning
+            tok["S"][:, 0] += 0.0047
+            tok["S"][:, 2] += 0.0047
             s.restore_state(tok)
     return compare(sec, 6, move=move)
 
@@ -120,6 +137,8 @@ def scene_sps_box():
             tok = s.save_state()
             tok["S"][:, 3:6] = v[s.ids[:s.n]]
             s.restore_state(tok)
+        elif k == 3:   # a checkpoint round trip mid-run: the SPS stress down and up again
+            s.restore_state(s.save_state())
     return compare(sec, 6, move=move)
 
 
@@ -138,7 +157,11 @@ def scene_point_forces():
 def scene_dam_break_2d():
     """DBC tank, artificial viscosity, Fourtakas diffusion, symplectic; a pressure probe."""
     sec = dam_break_2d(res=6, probes={"p": {"kind": "pressure", "point": [0.1, 0.05]},
-                                      "eta": {"kind": "elevation", "point": [0.1]}})
+                                      "u": {"kind": "velocity", "point": [0.15, 0.1]},
+                                      "eta": {"kind": "elevation", "point": [0.1]},
+                                      # these two read the host's copy of the particles
+                                      "wall": {"kind": "wall_pressure", "point": [0.0, 0.05]},
+                                      "flux": {"kind": "energy_flux", "point": [0.2]}})
     return compare(sec, 6, probes=True)
 
 
@@ -148,7 +171,11 @@ def scene_flume_verlet():
     sec = flume(dp=0.03, length=0.6, wavemaker={"ramp_periods": 0.01},
                 damping=[{"start": 0.4, "end": 0.6}], integrator="verlet", verlet_steps=3,
                 viscosity={"model": "laminar"}, density_diffusion={"model": "none"})
-    return compare(sec, 7)
+
+    def move(s, k):   # a checkpoint round trip mid-run: Verlet's t^{n-1} down and up again
+        if k == 4:
+            s.restore_state(s.save_state())
+    return compare(sec, 7, move=move)
 
 
 def scene_body_dynamic():

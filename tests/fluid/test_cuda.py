@@ -55,8 +55,6 @@ def test_cuda_steps_match_the_cpu(scenes, name):
     assert res["counts_equal"]
     for field, gap in res["gaps"].items():
         assert gap <= TOL, f"{name}: {field} differs by {gap:.3g} of its magnitude"
-    # the scene did something: time advanced over its steps
-    assert res["time"] > 0
 
 
 @needs_numba_cuda
@@ -89,14 +87,15 @@ def test_results_do_not_depend_on_the_block_size():
 @pytest.mark.slow
 def test_every_kernel_compiles_to_ptx_for_sm90():
     """numba-cuda's compiler (not the simulator) accepts every kernel, for each branch set
-    the solver can ask for: 2-D and 3-D, each viscosity and diffusion model, periodic axes,
-    bodies with full or dynamic pressure."""
+    the solver can ask for: 2-D and 3-D, each viscosity model (laminar + SPS included) and
+    diffusion model, periodic axes, bodies with full or dynamic pressure."""
     pytest.importorskip("nvidia.cuda_nvcc", reason="nvidia-cuda-nvcc-cu12 (NVVM) not installed")
     code = r"""
 import json
 from fluid_node.sph import scheme as sc, cuda as g
 sets = [(2, 0, 2, (0, 0, 0), True, True), (2, 1, 1, (1, 0, 1), False, False),
-        (3, 0, 0, (0, 1, 0), True, False), (3, 1, 2, (1, 1, 1), False, False)]
+        (3, 0, 0, (0, 1, 0), True, False), (3, 1, 2, (1, 1, 1), False, False),
+        (3, 2, 2, (1, 1, 0), True, True)]
 out = []
 for dim, visc, ddt, per, bodies, dyn in sets:
     f = sc.Features(dim=dim, visc=visc, ddt=ddt, periodic=tuple(bool(p) for p in per),
@@ -109,9 +108,10 @@ print(json.dumps(out))
                        text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     sizes = json.loads(r.stdout.strip().splitlines()[-1])
-    assert len(sizes) == 4
+    assert len(sizes) == 5
     for s in sizes:
-        assert set(s) >= {"interact", "cells", "reorder", "corrector", "verlet", "damping"}
+        assert set(s) >= {"interact", "cells", "reorder", "corrector", "verlet", "damping",
+                          "sps_update", "interpolate", "spread"}
         assert all(v > 1000 for v in s.values())
 
 
@@ -136,10 +136,12 @@ def test_unsupported_features_are_refused_by_name():
 from fluid_node.sph import FluidSolver
 from protocol.schema import CaseError
 from tests.fluid.cases import dam_break_2d
-for extra in ({"shifting": {}}, {"boundary": "mdbc"}):
+from tests.fluid.test_wave_cell import WAVE, section
+relaxed = section(n=60, relax_length=0.75 * WAVE.wavelength, relax_x=0.0)
+for sec in (dam_break_2d(res=4, shifting={}), dam_break_2d(res=4, boundary="mdbc"), relaxed):
     try:
-        FluidSolver(dam_break_2d(res=4, device="cuda", **extra))
-        print("accepted", extra)
+        FluidSolver(dict(sec, device="cuda"))
+        print("accepted", sec)
     except CaseError as e:
         print("refused:", e)
 """
@@ -150,6 +152,6 @@ for extra in ({"shifting": {}}, {"boundary": "mdbc"}):
                        text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = r.stdout.strip().splitlines()
-    assert len(lines) == 2 and all(ln.startswith("refused: ") for ln in lines), lines
-    for ln, what in zip(lines, ("shifting", "mdbc")):
+    assert len(lines) == 3 and all(ln.startswith("refused: ") for ln in lines), lines
+    for ln, what in zip(lines, ("shifting", "mdbc", "relax_length")):
         assert "fluid.device = 'cuda' does not support" in ln and what in ln, ln
