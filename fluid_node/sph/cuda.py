@@ -86,7 +86,7 @@ def _device_terms():
             dev(ph.density_rate.py_func), dev(ph.diffusion_molteni.py_func),
             dev(ph.diffusion_fourtakas.py_func), dev(ph.pressure_gradient.py_func),
             dev(ph.artificial_viscosity.py_func), dev(ph.laminar_viscosity.py_func),
-            dev(ph.sps_tau.py_func), dev(ph.wendland_w.py_func),
+            dev(ph.wendland_w.py_func),
             dev(sc._wrap_cell.py_func))
 
 
@@ -94,7 +94,7 @@ def _device_terms():
 def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
     """The gather kernel for one feature set: thread a sums a's terms over its neighbours."""
     (wendland_t3, _, density_rate, diffusion_molteni, diffusion_fourtakas, pressure_gradient,
-     artificial_viscosity, laminar_viscosity, _, _, wrap_cell) = _device_terms()
+     artificial_viscosity, laminar_viscosity, _, wrap_cell) = _device_terms()
     TWO_D = dim == 2
     VISC, DDT = visc, ddt
     SPS = visc == VISC_LAMINAR_SPS
@@ -501,26 +501,14 @@ def _step_kernels():
         if i < n and kind[i] == FLUID:
             damp_row(S, i, dt, zones)
 
-    sps_tau = _device_terms()[8]
+    sps_row = dev(sc.sps_row.py_func)
 
     @cuda.jit(cache=CACHE)
     def sps_update(tau, gv, S, kind, n, smag, blin):
         """SPS stress from the last evaluation's velocity gradient, for the next one."""
         i = cuda.grid(1)
-        if i >= n:
-            return
-        if kind[i] == FLUID:
-            t = sps_tau(gv[i, 0], gv[i, 1], gv[i, 2], gv[i, 3], gv[i, 4], gv[i, 5], S[i, 6],
-                        smag, blin)
-            tau[i, 0] = t[0]
-            tau[i, 1] = t[1]
-            tau[i, 2] = t[2]
-            tau[i, 3] = t[3]
-            tau[i, 4] = t[4]
-            tau[i, 5] = t[5]
-        else:
-            for k in range(6):
-                tau[i, k] = 0.0
+        if i < n:
+            sps_row(tau, gv, S, kind, i, smag, blin)
 
     return (predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping,
             sps_update)
@@ -531,7 +519,7 @@ def _points(px, py, pz):
     """Kernels at points (one thread per point): the Shepard interpolation of the probes
     and of sample_velocity, and the spreading of point forces (scheme.interpolate and
     spread_point_forces on the CPU)."""
-    wendland_w, wrap_cell = _device_terms()[9:11]
+    wendland_w, wrap_cell = _device_terms()[8:10]
     PER = (bool(px), bool(py), bool(pz))
     PX, PY, PZ = PER
 

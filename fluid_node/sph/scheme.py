@@ -604,14 +604,20 @@ def sps_update(tau, gv, S, kind, n, smag, blin):
     """SPS stress (per rho) from the velocity gradient of the last interaction; used by the next
     one (one evaluation of lag, as DualSPHysics does, so SPS costs no extra neighbour pass)."""
     for i in range(n):
-        if kind[i] == FLUID:
-            t = sps_tau(gv[i, 0], gv[i, 1], gv[i, 2], gv[i, 3], gv[i, 4], gv[i, 5], S[i, 6],
-                        smag, blin)
-            for k in range(6):
-                tau[i, k] = t[k]
-        else:
-            for k in range(6):
-                tau[i, k] = 0.0
+        sps_row(tau, gv, S, kind, i, smag, blin)
+
+
+@nb.njit(cache=True, inline="always")
+def sps_row(tau, gv, S, kind, i, smag, blin):
+    """One particle's SPS stress (zero off the fluid); the CUDA kernel calls it too."""
+    if kind[i] == FLUID:
+        t = sps_tau(gv[i, 0], gv[i, 1], gv[i, 2], gv[i, 3], gv[i, 4], gv[i, 5], S[i, 6],
+                    smag, blin)
+        for k in range(6):
+            tau[i, k] = t[k]
+    else:
+        for k in range(6):
+            tau[i, k] = 0.0
 
 
 # ---------------------------------------------------------------- cell list (counting sort)
