@@ -1,12 +1,13 @@
 """GPU benchmark of the CUDA path (fluid.device = "cuda", issue 14): one prepared call.
 
-    python benchmarks/bench_gpu.py --out "$OUT"            # on a GPU machine: parts 1-4
-    python benchmarks/bench_gpu.py --out "$OUT" --blade    # part 5, a second call
+    python benchmarks/bench_gpu.py --out "$OUT"            # on a GPU machine: every part
+    python benchmarks/bench_gpu.py --out "$OUT" --blade    # part 5 again, longer, if time is left
     NUMBA_ENABLE_CUDASIM=1 python benchmarks/bench_gpu.py --smoke   # here: the script's check
 
-Each call fits the device tool's 10-minute command limit: the parts' own limits add up to
-540 s (parts 1-4) and 330 s (part 5), and a part that runs out is recorded as such while
-the others' figures stay.
+One call does it all within --budget (540 s by default: a lent task has 15 minutes of
+device time in all, its start included, and one command may run 10): the parts run in
+order of what matters most, each within its own limit and what is left of the budget, and
+a part that runs out is recorded as such while the others' figures stay.
 
 What it measures, each part in its own process (so one failure does not lose the rest) and
 time-boxed; the figures go to <out>/gpu.json and gpu.md as they come:
@@ -174,7 +175,14 @@ def report(res: dict) -> str:
                  f"{', SIMULATOR' if dev.get('simulator') else ''}); {dev.get('cpu_count')} "
                  f"CPU cores; load average {dev.get('loadavg')}; written {res['written']}.")
     lines += ["", "## CUDA against CPU, step for step (largest gap / field magnitude)", ""]
-    for name, r in res.get("scenes", {}).items():
+    flat = {}
+    for name, r in res.get("scenes", {}).items():   # (the mdbc scene holds two variants)
+        if isinstance(r, dict) and "gaps" not in r and r and all(
+                isinstance(v, dict) and "gaps" in v for v in r.values()):
+            flat.update({f"{name} {k}": v for k, v in r.items()})
+        else:
+            flat[name] = r
+    for name, r in flat.items():
         if isinstance(r, dict) and "gaps" in r:
             g = ", ".join(f"{k} {v:.1e}" for k, v in r["gaps"].items())
             lines.append(f"- {name} ({r['n']} particles): {g}; order "
@@ -214,6 +222,10 @@ def main():
                     help="tiny sizes and steps: checks the script (under the simulator)")
     ap.add_argument("--blade", action="store_true",
                     help="run part 5 only (the coupled 3-D blade cell), adding to gpu.json")
+    ap.add_argument("--budget", type=float, default=540.0,
+                    help="seconds the whole call may take (default 540: the device tool's "
+                         "10-minute command limit, less the copying of the results); each "
+                         "part stops at its own limit or at what is left of this")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -224,43 +236,59 @@ def main():
         (out / "gpu.md").write_text(report(res))
 
     smoke = a.smoke
+    deadline = time.perf_counter() + a.budget
+
+    def run(name, spec, limit):
+        """A part within its own limit and what is left of the call's budget."""
+        left = deadline - time.perf_counter()
+        if left < 10:
+            return {"error": f"not run: the call's {a.budget:.0f} s budget was spent"}
+        return _run_part(name, spec, min(limit, left))
+
     if a.blade:   # part 5 only, beside what an earlier call wrote
         old = out / "gpu.json"
         if old.exists():
             res = dict(json.loads(old.read_text()), written=res["written"])
-        res["blade_cell"] = _run_part("blade_part", {"out": str(out), "end_time": 0.05,
-                                                      "timeout": 270}, 330)
+        res["blade_cell"] = run("blade_part", {"out": str(out), "end_time": 0.05,
+                                               "timeout": 270}, 330)
         save()
         print(report(res))
         return
-    res["device"] = _run_part("device_part", {}, 40)
+    res["device"] = run("device_part", {}, 30)
     save()
-    # two processes, so that a slow first compile loses at most half of the comparisons
-    names = [["periodic_box"]] if smoke else [
-        ["periodic_box", "sps_box", "point_forces", "loss_and_nonfinite"],
-        ["dam_break_2d", "flume_verlet", "body_dynamic", "dam_break_3d"]]
-    res["scenes"] = {}
-    for group in names:
-        r = _run_part("scenes_part", {"names": group}, 900 if smoke else 60)
-        res["scenes"].update(r if "error" not in r else {", ".join(group): r})
+    # (spec, time limit [s]) in order of what matters most, so that a call cut short by
+    # the budget loses the least: the step on the card against the CPU's (every kernel
+    # and feature set, once), the 171 k and 1.7 M throughput, the CPU beside it, the
+    # coupled blade, Verlet, then the rest of the comparisons. 171 k particles build in
+    # seconds, 1.7 M in about a minute.
+    first = ["dam_break_3d", "mdbc", "shifting", "sps_box", "body_dynamic"]
+    rest = ["periodic_box", "point_forces", "loss_and_nonfinite", "dam_break_2d",
+            "flume_verlet"]
+    tput = (lambda **k: ("throughput_part", dict(dict(threads=0, warm=20, min_steps=50,
+                                                      seconds=15.0), **k)))
+    plan = ([("scenes_part", {"names": ["periodic_box"]}, 900),
+             (*tput(device="cuda", dp=0.1, integrator="symplectic", threads=1, warm=1,
+                    min_steps=1, seconds=0.0), 900)] if smoke else
+            [("scenes_part", {"names": first}, 75),
+             (*tput(device="cuda", dp=0.0085, integrator="symplectic", seconds=20.0), 80),
+             (*tput(device="cuda", dp=DP_1M7, integrator="symplectic", warm=5, min_steps=10,
+                    seconds=30.0), 130),
+             (*tput(device="cpu", dp=0.0085, integrator="symplectic", warm=2, min_steps=3),
+              50),
+             ("blade_part", {"out": str(out), "end_time": 0.02, "timeout": 120}, 130),
+             (*tput(device="cuda", dp=0.0085, integrator="verlet"), 60),
+             ("scenes_part", {"names": rest}, 60)])
+    res["scenes"], res["throughput"] = {}, []
+    for name, spec, limit in plan:
+        r = run(name, spec, limit)
+        if name == "scenes_part":
+            res["scenes"].update(r if "error" not in r else {", ".join(spec["names"]): r})
+        elif name == "blade_part":
+            res["blade_cell"] = r
+        else:
+            res["throughput"].append(dict(spec, **r))
         save()
-    res["throughput"] = []
-    # (spec, time limit [s]): 171 k particles build in seconds, 1.7 M in about a minute
-    runs = ([(dict(device="cuda", dp=0.1, integrator="symplectic", threads=1, warm=1,
-                   min_steps=1, seconds=0.0), 900)] if smoke else
-            [(dict(device="cuda", dp=0.0085, integrator="symplectic", threads=0, warm=20,
-                   min_steps=50, seconds=20.0), 90),
-             (dict(device="cuda", dp=0.0085, integrator="verlet", threads=0, warm=20,
-                   min_steps=50, seconds=15.0), 80),
-             (dict(device="cuda", dp=DP_1M7, integrator="symplectic", threads=0, warm=5,
-                   min_steps=10, seconds=30.0), 150),
-             (dict(device="cpu", dp=0.0085, integrator="symplectic", threads=0, warm=2,
-                   min_steps=3, seconds=15.0), 60)])
-    for spec, limit in runs:
-        r = _run_part("throughput_part", spec, limit)
-        res["throughput"].append(dict(spec, **r))
-        save()
-        print(report(res).splitlines()[-1], flush=True)
+        print(name, json.dumps(r)[:300], flush=True)
     print(report(res))
 
 

@@ -386,7 +386,8 @@ def check_resources(case: dict, origin: str) -> list[str]:
         section = case[name]
         if section.get("node") != "fluid":
             continue
-        from fluid_node.section import estimate_memory, estimate_particles
+        from fluid_node.section import (estimate_device_memory, estimate_memory,
+                                        estimate_particles)
         lengths = {}
         for other in names:
             if case[other].get("node") == "structure":
@@ -420,6 +421,9 @@ def check_resources(case: dict, origin: str) -> list[str]:
         line = f"{name}: {made} and {_count(counts['cells'])} cells, needing {needing}; {have}"
         if available is not None and need > available:
             line += "; more than is available now"
+        on_gpu = estimate_device_memory(section, counts)
+        if on_gpu:   # (the GPU is not asked here: the broker may run where the fluid does not)
+            line += f"; on the GPU (fluid.device = 'cuda') about {_size(on_gpu)}"
         snap = case["output"]["particles"]
         if snap["rate"] > 0:
             line += check_snapshot_size(snap, counts["total"], case["run"]["end_time"],

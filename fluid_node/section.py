@@ -173,6 +173,21 @@ CELL_BYTES = 16
 #: float64, two bool masks): a tank's lattice spans its whole outer box, walls and inside
 #: (measured 48 B: 789 MiB for the 17.2 million points of the 3-D blade case's tank).
 LATTICE_BYTES = 6 * 8 + 2                      # 50
+#: fluid.device = "cuda" (fluid_node/sph/cuda.py, CudaStep), on the GPU per particle: S [n, 8],
+#: S0 [n, 7], A [n, 5], the binning's spare S and S0, 1/rho float64 (36 x 8 = 288 B); ids,
+#: their spare, cell, perm int64 (4 x 8 = 32 B); kind and its spare int8 (2 B). The host keeps
+#: its own arrays (PARTICLE_BYTES) as a mirror.
+DEVICE_PARTICLE_BYTES = 36 * 8 + 4 * 8 + 2     # 322
+#: laminar_sps only, on the GPU: tau, its spare, gv [n, 6] float64.
+DEVICE_SPS_BYTES = 18 * 8                      # 144
+#: shifting only, on the GPU: its sums grad C, div r [n, 4] float64.
+DEVICE_SHIFT_BYTES = 4 * 8                     # 32
+#: mdbc walls only, on the GPU: the ghost offsets [n, 3] float64, by particle id.
+DEVICE_MDBC_BYTES = 3 * 8                      # 24
+#: One cell on the GPU: counts, fill, cstart int64; and the cell-count scan's partial sums,
+#: int64, one per chunk of cells (at most cuda.SCAN_CHUNKS = 4096 chunks: 32 KiB).
+DEVICE_CELL_BYTES = 3 * 8
+DEVICE_SCAN_CHUNKS = 4096
 #: The process itself: Python, NumPy, SciPy, Zenoh, h5py (140 MiB) and Numba's kernels
 #: (another 60 MiB loaded from its cache, 115 MiB compiled cold: peak 254 MiB for the 3-D dam
 #: break's 35,712 particles with an empty cache, 202 MiB with it warm).
@@ -344,6 +359,25 @@ def estimate_particles(section: dict, body_lengths: dict | None = None,
     total = fluid + walls + bodies
     return {"fluid": fluid, "walls": walls, "bodies": bodies, "total": total, "cells": cells,
             "lattice": lattice, "notes": notes}
+
+
+def estimate_device_memory(section: dict, counts: dict) -> float:
+    """GPU bytes of the particle and cell arrays with fluid.device = "cuda", for the counts
+    of estimate_particles (what FluidSolver.device_memory_bytes reports, less a few hundred
+    bytes of counters and body buffers); 0 on the CPU. mdbc walls are counted from the
+    boxes' boundary; an envelope made mdbc by its structure alone is not."""
+    if section.get("device", "cpu") != "cuda":
+        return 0.0
+    sps = section["viscosity"]["model"] == "laminar_sps"
+    mdbc = section.get("boundary") == "mdbc" or any(
+        b.get("boundary") == "mdbc" for b in section.get("boxes", ()))
+    per = DEVICE_PARTICLE_BYTES + (DEVICE_SPS_BYTES if sps else 0) + \
+        (DEVICE_MDBC_BYTES if mdbc else 0) + \
+        (DEVICE_SHIFT_BYTES if section.get("shifting") is not None else 0)
+    cells = counts["cells"]
+    m = cells + 1                                  # the cells and the "removed" bin
+    chunks = math.ceil(m / math.ceil(m / DEVICE_SCAN_CHUNKS)) if m < 1e18 else DEVICE_SCAN_CHUNKS
+    return counts["total"] * per + cells * DEVICE_CELL_BYTES + chunks * 8
 
 
 def estimate_memory(section: dict, counts: dict, implicit: bool = False) -> float:

@@ -1,11 +1,12 @@
 """The SPH step on an NVIDIA GPU through Numba's CUDA target (`fluid.device = "cuda"`).
 
 Owns the device copies of the particle arrays and the kernels that advance them: cell
-binning (a stable counting sort), the pair interaction, the symplectic and Verlet
-integrators, the time-step inputs, moving boundary particles and their force sums, and the
-damping zones. The solver (solver.py) keeps its host arrays as a mirror, refreshed only
-when something on the host reads them (probes, snapshots, checkpoints); what crosses each
-step is what the coupling needs (body motion in, body forces out) and a few counters.
+binning (a stable counting sort), the pair interaction, mDBC walls, the symplectic and
+Verlet integrators, particle shifting, the time-step inputs, moving boundary particles and
+their force sums, the damping zones, point forces and every probe. The solver (solver.py)
+keeps its host arrays as a mirror, refreshed only when something on the host reads them
+(snapshots, checkpoints, diagnostics); what crosses each step is what the coupling needs
+(body motion in, body forces out), a few counters and the probes' values.
 
 The physics is written once: the pair terms are physics.py's functions, compiled here as
 device functions from their Python source (`py_func`), and each scene compiles only the
@@ -91,8 +92,9 @@ def _device_terms():
 
 
 @lru_cache(maxsize=None)
-def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
-    """The gather kernel for one feature set: thread a sums a's terms over its neighbours."""
+def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic, shift=False):
+    """The gather kernel for one feature set: thread a sums a's terms over its neighbours
+    (with shift, also particle shifting's grad C and div r, into sh)."""
     (wendland_t3, _, density_rate, diffusion_molteni, diffusion_fourtakas, pressure_gradient,
      artificial_viscosity, laminar_viscosity, _, wrap_cell) = _device_terms()
     TWO_D = dim == 2
@@ -100,11 +102,12 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
     SPS = visc == VISC_LAMINAR_SPS
     PX, PY, PZ = bool(px), bool(py), bool(pz)
     BODIES, BODY_DYNAMIC = bool(bodies), bool(body_dynamic)
+    SHIFT = bool(shift)
     R = REACH
     RY = 0 if TWO_D else REACH   # 2-D runs in the x-z plane: one cell along y
 
     @cuda.jit(cache=CACHE)
-    def interact(n, S, irho, kind, cstart, ng, lg, dmin, icell, par, A, tau, gv):
+    def interact(n, S, irho, kind, cstart, ng, lg, dmin, icell, par, A, tau, gv, sh):
         a = cuda.grid(1)
         if a >= n:
             return
@@ -162,6 +165,10 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
         gxy = 0.0
         gxz = 0.0
         gyz = 0.0
+        scx = 0.0
+        scy = 0.0
+        scz = 0.0
+        sdiv = 0.0
         for oz in range(-R, R + 1):
             cz, shz = wrap_cell(cza + oz, nz, PZ, lg[2])
             if cz < 0:
@@ -223,6 +230,13 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
                         w = abs(vdotr) * inv_r2e
                         if w > vdta:
                             vdta = w
+                        if SHIFT and fluid_a:
+                            # sum V_b grad W and sum V_b r . grad W over every neighbour,
+                            # walls included (m c_grad later)
+                            scx += inv_rhob * grx
+                            scy += inv_rhob * gry
+                            scz += inv_rhob * grz
+                            sdiv += inv_rhob * rdotgw
                         if not (fluid_a or body_a):
                             continue   # a wall particle sums its density rate only
                         vf = 1.0 if both else bfac
@@ -279,6 +293,11 @@ def _interaction(dim, visc, ddt, px, py, pz, bodies, body_dynamic):
             A[a, 2] = k_pair * aza
         A[a, 3] = k_pair * dra
         A[a, 4] = vdta
+        if SHIFT:   # grad C = sum V_b grad_a W_ab; div r = -sum V_b r_ab . grad_a W_ab
+            sh[a, 0] = k_pair * scx
+            sh[a, 1] = k_pair * scy
+            sh[a, 2] = k_pair * scz
+            sh[a, 3] = -k_pair * sdiv
 
     return interact
 
@@ -501,7 +520,14 @@ def _step_kernels():
         if i < n and kind[i] == FLUID:
             damp_row(S, i, dt, zones)
 
-    sps_row = dev(sc.sps_row.py_func)
+    sps_row, shift_row = dev(sc.sps_row.py_func), dev(sc.shift_row.py_func)
+
+    @cuda.jit(cache=CACHE)
+    def shifting(S, kind, sh, n, coef_h_dt, tfs, dim, max_step):
+        """Particle shifting after the step's update, from the last interaction's sums."""
+        i = cuda.grid(1)
+        if i < n:
+            shift_row(S, kind, sh, i, coef_h_dt, tfs, dim, max_step)
 
     @cuda.jit(cache=CACHE)
     def sps_update(tau, gv, S, kind, n, smag, blin):
@@ -511,17 +537,23 @@ def _step_kernels():
             sps_row(tau, gv, S, kind, i, smag, blin)
 
     return (predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping,
-            sps_update)
+            sps_update, shifting)
 
 
 @lru_cache(maxsize=None)
 def _points(px, py, pz):
     """Kernels at points (one thread per point): the Shepard interpolation of the probes
-    and of sample_velocity, and the spreading of point forces (scheme.interpolate and
-    spread_point_forces on the CPU)."""
-    wendland_w, wrap_cell = _device_terms()[8:10]
+    and of sample_velocity, the spreading of point forces, the first-order fit of the
+    wall_pressure probe and of the mDBC walls' ghosts (scheme.interpolate,
+    spread_point_forces, wall_pressure and mdbc_update on the CPU, which walk the cells in
+    the same order)."""
+    wendland_t3, wendland_w, wrap_cell = (_device_terms()[k] for k in (0, 8, 9))
+    dev = cuda.jit(device=True)
+    fit_clear, fit_add, fit_finish, mdbc_row = (
+        dev(f.py_func) for f in (sc.fit_clear, sc.fit_add, sc.fit_finish, sc.mdbc_row))
     PER = (bool(px), bool(py), bool(pz))
     PX, PY, PZ = PER
+    FIT_NONE = sc.FIT_NONE
 
     @cuda.jit(device=True)
     def _cell_of(x, k, dmin, dmax, icell, ng, lg, periodic):
@@ -532,62 +564,78 @@ def _points(px, py, pz):
             return x, -1
         return x, min(max(int((x - dmin[k]) * icell[k]), 0), ng[k] - 1)
 
-    @cuda.jit(device=True)
-    def _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A, scale):
-        """With forces None-like (scale = 0): the sums sum w, sum w P, sum w v at point j.
-        With scale > 0: adds F_j w_b scale to each fluid neighbour's acceleration."""
-        nx = ng[0]
-        ny = ng[1]
-        nz = ng[2]
-        four_h2 = par[P_FOUR_H2]
-        inv_h = par[P_INV_H]
-        alpha = par[P_WALPHA]
-        m = par[P_MASS]
-        x, ix = _cell_of(points[j, 0], 0, dmin, dmax, icell, ng, lg, PX)
-        y, iy = _cell_of(points[j, 1], 1, dmin, dmax, icell, ng, lg, PY)
-        z, iz = _cell_of(points[j, 2], 2, dmin, dmax, icell, ng, lg, PZ)
-        sw = 0.0
-        sp = 0.0
-        svx = 0.0
-        svy = 0.0
-        svz = 0.0
-        if ix < 0 or iy < 0 or iz < 0:
-            return sw, sp, svx, svy, svz
-        for oz in range(-REACH, REACH + 1):
-            cz, shz = wrap_cell(iz + oz, nz, PZ, lg[2])
-            if cz < 0:
-                continue
-            for oy in range(-REACH, REACH + 1):
-                cy, shy = wrap_cell(iy + oy, ny, PY, lg[1])
-                if cy < 0:
+    def walk_for(mode):
+        """The walk over the fluid neighbours of the point (px0, py0, pz0), for one use, a
+        compile-time constant:
+        "sums" returns sum w, sum w P, sum w v (w = W m / rho); "spread" adds F_j w scale
+        to each neighbour's acceleration; "fit" adds each neighbour to the fit's sums in
+        M, rhs, res (scheme.fit_add) of the field in column col."""
+        SPREAD, FIT = mode == "spread", mode == "fit"
+
+        @cuda.jit(device=True)
+        def walk(px0, py0, pz0, j, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A,
+                 scale, M, rhs, res, col, two_d):
+            nx = ng[0]
+            ny = ng[1]
+            nz = ng[2]
+            four_h2 = par[P_FOUR_H2]
+            inv_h = par[P_INV_H]
+            alpha = par[P_WALPHA]
+            c_grad = par[P_CGRAD]
+            m = par[P_MASS]
+            x, ix = _cell_of(px0, 0, dmin, dmax, icell, ng, lg, PX)
+            y, iy = _cell_of(py0, 1, dmin, dmax, icell, ng, lg, PY)
+            z, iz = _cell_of(pz0, 2, dmin, dmax, icell, ng, lg, PZ)
+            sw = 0.0
+            sp = 0.0
+            svx = 0.0
+            svy = 0.0
+            svz = 0.0
+            if ix < 0 or iy < 0 or iz < 0:
+                return sw, sp, svx, svy, svz
+            for oz in range(-REACH, REACH + 1):
+                cz, shz = wrap_cell(iz + oz, nz, PZ, lg[2])
+                if cz < 0:
                     continue
-                for ox in range(-REACH, REACH + 1):
-                    cx, shx = wrap_cell(ix + ox, nx, PX, lg[0])
-                    if cx < 0:
+                for oy in range(-REACH, REACH + 1):
+                    cy, shy = wrap_cell(iy + oy, ny, PY, lg[1])
+                    if cy < 0:
                         continue
-                    c = cx + nx * (cy + ny * cz)
-                    for b in range(cstart[c], cstart[c + 1]):
-                        if kind[b] != FLUID:
+                    for ox in range(-REACH, REACH + 1):
+                        cx, shx = wrap_cell(ix + ox, nx, PX, lg[0])
+                        if cx < 0:
                             continue
-                        ddx = x - S[b, 0] + shx
-                        ddy = y - S[b, 1] + shy
-                        ddz = z - S[b, 2] + shz
-                        r2 = ddx * ddx + ddy * ddy + ddz * ddz
-                        if r2 >= four_h2:
-                            continue
-                        w = wendland_w(math.sqrt(r2) * inv_h, alpha) * m / S[b, 6]
-                        if scale > 0.0:
-                            f = w * scale
-                            cuda.atomic.add(A, (b, 0), forces[j, 0] * f)
-                            cuda.atomic.add(A, (b, 1), forces[j, 1] * f)
-                            cuda.atomic.add(A, (b, 2), forces[j, 2] * f)
-                        else:
-                            sw += w
-                            sp += w * S[b, 7]
-                            svx += w * S[b, 3]
-                            svy += w * S[b, 4]
-                            svz += w * S[b, 5]
-        return sw, sp, svx, svy, svz
+                        c = cx + nx * (cy + ny * cz)
+                        for b in range(cstart[c], cstart[c + 1]):
+                            if kind[b] != FLUID:
+                                continue
+                            ddx = x - S[b, 0] + shx
+                            ddy = y - S[b, 1] + shy
+                            ddz = z - S[b, 2] + shz
+                            r2 = ddx * ddx + ddy * ddy + ddz * ddz
+                            if r2 >= four_h2:
+                                continue
+                            r = math.sqrt(r2)
+                            w = wendland_w(r * inv_h, alpha) * m / S[b, 6]
+                            if SPREAD:
+                                f = w * scale
+                                cuda.atomic.add(A, (b, 0), forces[j, 0] * f)
+                                cuda.atomic.add(A, (b, 1), forces[j, 1] * f)
+                                cuda.atomic.add(A, (b, 2), forces[j, 2] * f)
+                            elif FIT:
+                                f = c_grad * wendland_t3(r * inv_h) * m / S[b, 6]
+                                fit_add(M, rhs, res, w, f, ddx, ddy, ddz, S[b, col], S[b, 3],
+                                        S[b, 4], S[b, 5], two_d)
+                            else:
+                                sw += w
+                                sp += w * S[b, 7]
+                                svx += w * S[b, 3]
+                                svy += w * S[b, 4]
+                                svz += w * S[b, 5]
+            return sw, sp, svx, svy, svz
+        return walk
+
+    sums, spread_walk, fit_walk = walk_for("sums"), walk_for("spread"), walk_for("fit")
 
     @cuda.jit(cache=CACHE)
     def interpolate(points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, out):
@@ -595,8 +643,9 @@ def _points(px, py, pz):
         j = cuda.grid(1)
         if j >= points.shape[0]:
             return
-        sw, sp, svx, svy, svz = _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell,
-                                      par, out, out, 0.0)
+        sw, sp, svx, svy, svz = sums(points[j, 0], points[j, 1], points[j, 2], j, S, kind,
+                                     cstart, ng, lg, dmin, dmax, icell, par, out, out, 0.0,
+                                     out, out, out, 0, False)
         out[j, 0] = sw
         if sw > 0.0:
             out[j, 1] = sp / sw
@@ -615,15 +664,77 @@ def _points(px, py, pz):
         j = cuda.grid(1)
         if j >= points.shape[0]:
             return
-        sw = _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A,
-                   0.0)[0]
+        sw = sums(points[j, 0], points[j, 1], points[j, 2], j, S, kind, cstart, ng, lg, dmin,
+                  dmax, icell, par, forces, A, 0.0, A, A, A, 0, False)[0]
         if not sw > 0.0:
             cuda.atomic.add(dry, 0, 1)
             return
-        _sums(j, points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, forces, A,
-              1.0 / (sw * par[P_MASS]))
+        spread_walk(points[j, 0], points[j, 1], points[j, 2], j, S, kind, cstart, ng, lg, dmin,
+                    dmax, icell, par, forces, A, 1.0 / (sw * par[P_MASS]), A, A, A, 0, False)
 
-    return interpolate, spread
+    @cuda.jit(cache=CACHE)
+    def wall_fit(points, S, kind, cstart, ng, lg, dmin, dmax, icell, par, two_d, out):
+        """out[j] = the first-order fit of the fluid's pressure at point j (a sensor on a
+        wall face; scheme.wall_pressure); NaN where no fluid is in reach."""
+        j = cuda.grid(1)
+        if j >= points.shape[0]:
+            return
+        M = cuda.local.array((6, 4), np.float64)
+        rhs = cuda.local.array(4, np.float64)
+        res = cuda.local.array(8, np.float64)
+        fit_clear(M, rhs, res)
+        fit_walk(points[j, 0], points[j, 1], points[j, 2], j, S, kind, cstart, ng, lg, dmin,
+                 dmax, icell, par, points, points, 0.0, M, rhs, res, 7, two_d)
+        how = fit_finish(M, rhs, res, two_d)
+        out[j] = res[0] if how != FIT_NONE else math.nan
+
+    @cuda.jit(cache=CACHE)
+    def mdbc(n, S, irho, kind, ids, gnor, cstart, ng, lg, dmin, dmax, icell, par, two_d, slip):
+        """Modified dynamic boundaries (scheme.mdbc_update): each boundary particle with a
+        ghost offset takes its density (and, on fixed walls, its slip velocity) from the fit
+        of the fluid's density at its ghost. A thread per particle; each writes its own row
+        and reads fluid rows only; 1/rho, which the binning stored, is renewed with rho."""
+        k = cuda.grid(1)
+        if k >= n:
+            return
+        kk = kind[k]
+        if kk == FLUID:
+            return
+        pid = ids[k]
+        gx = gnor[pid, 0]
+        gy = gnor[pid, 1]
+        gz = gnor[pid, 2]
+        if gx == 0.0 and gy == 0.0 and gz == 0.0:
+            return
+        M = cuda.local.array((6, 4), np.float64)
+        rhs = cuda.local.array(4, np.float64)
+        res = cuda.local.array(8, np.float64)
+        fit_clear(M, rhs, res)
+        fit_walk(S[k, 0] + gx, S[k, 1] + gy, S[k, 2] + gz, k, S, kind, cstart, ng, lg, dmin,
+                 dmax, icell, par, S, S, 0.0, M, rhs, res, 6, two_d)
+        how = fit_finish(M, rhs, res, two_d)
+        mdbc_row(S, k, kk, how, res, gx, gy, gz, par[P_RHO0], par[P_B], slip)
+        irho[k] = 1.0 / S[k, 6]
+
+    return interpolate, spread, wall_fit, mdbc
+
+
+@lru_cache(maxsize=None)
+def _flux_kernel():
+    """The energy_flux probe: one thread per particle adds its share (scheme.energy_flux_row)."""
+    energy_flux_row = cuda.jit(device=True)(sc.energy_flux_row.py_func)
+
+    @cuda.jit(cache=CACHE)
+    def energy_flux(S, kind, n, x0, reach, length, mass, gx, gz, z_s, out, counted):
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        near, share = energy_flux_row(S, kind, i, x0, reach, length, mass, gx, gz, z_s)
+        if near:
+            cuda.atomic.add(out, 0, share)
+            cuda.atomic.add(counted, 0, 1)
+
+    return energy_flux
 
 
 class CudaStep:
@@ -631,19 +742,21 @@ class CudaStep:
     kernel in scheme.py (same arguments where it makes sense, same results)."""
 
     def __init__(self, features, n, ncells, par, dmin, dmax, icell, ng, lg, periodic,
-                 n_bodies, damping_zones):
-        if features.shift:
-            raise ValueError("shifting has no CUDA kernels")
+                 n_bodies, damping_zones, ghosts=None, slip=0):
+        """ghosts: the mDBC ghost offsets by particle id [n, 3] (FluidSolver._gnor), or None
+        without mDBC walls; slip: scheme.SLIP_* for the fixed mDBC walls."""
         px, py, pz = (bool(p) for p in periodic)
         self.features = features
         self._interact = _interaction(features.dim, features.visc, features.ddt, px, py, pz,
-                                      features.bodies, features.body_dynamic)
+                                      features.bodies, features.body_dynamic, features.shift)
         self._bin = _binning(px, py, pz)
         (self._predictor, self._corrector, self._verlet, self._dt_inputs,
          self._set_body_motion, self._body_forces, self._damping,
-         self._sps_update) = _step_kernels()
-        self._interpolate, self._spread = _points(px, py, pz)
+         self._sps_update, self._shifting) = _step_kernels()
+        self._interpolate, self._spread, self._wall_fit, self._mdbc = _points(px, py, pz)
+        self._energy_flux = _flux_kernel()
         self.sps = features.visc == VISC_LAMINAR_SPS
+        self.two_d = features.dim == 2
         self.smag, self.blin = float(par[P_SMAG]), float(par[P_BLIN])
         self.ncells = int(ncells)
         self.rho0 = float(par[P_RHO0])
@@ -670,6 +783,7 @@ class CudaStep:
         self.tau.copy_to_device(np.zeros((nt, 6)))
         self._tauo = cuda.device_array((nt, 6))
         self.gv = cuda.device_array((nt, 6))
+        self.sh = cuda.device_array((n if features.shift else 1, 4))   # grad C, div r
         self.cell = cuda.device_array(n, np.int64)
         self.perm = cuda.device_array(n, np.int64)
         m = self.ncells + 1                       # the cells and the "removed" bin
@@ -687,6 +801,8 @@ class CudaStep:
         self.body_vel = cuda.device_array((max(n_bodies, 1), 3))
         self.body_force = cuda.to_device(np.zeros((max(n_bodies, 1), 3)))
         self.zones = None if damping_zones is None else todev(np.asarray(damping_zones, float))
+        self.gnor = None if ghosts is None else todev(np.ascontiguousarray(ghosts, float))
+        self.slip = int(slip)
 
     # -------------------------------------------------------------- host <-> device
     def upload(self, S, S0, kind, ids, n, tau=None):
@@ -746,10 +862,21 @@ class CudaStep:
         flags = self.flags.copy_to_host()
         return kept, int(flags[1]), int(flags[2]), int(flags[0])
 
+    def set_ghosts(self, start, rows):
+        """mDBC ghost offsets [m, 3] of the particles with ids start .. start + m - 1 (an
+        envelope's, which move with it)."""
+        if len(rows):
+            self.gnor[start:start + len(rows)].copy_to_device(np.ascontiguousarray(rows, float))
+
     def interact(self, n):
+        if self.gnor is not None:   # mDBC walls first, from the fluid they see now
+            self._mdbc[_blocks(n), THREADS](n, self.S, self.irho, self.kind, self.ids,
+                                            self.gnor, self.cstart, self.ng, self.lg,
+                                            self.dmin, self.dmax, self.icell, self.par,
+                                            self.two_d, self.slip)
         self._interact[_blocks(n), THREADS](n, self.S, self.irho, self.kind, self.cstart,
                                             self.ng, self.lg, self.dmin, self.icell, self.par,
-                                            self.A, self.tau, self.gv)
+                                            self.A, self.tau, self.gv, self.sh)
         if self.sps:
             self._sps_update[_blocks(n), THREADS](self.tau, self.gv, self.S, self.kind, n,
                                                   self.smag, self.blin)
@@ -762,6 +889,24 @@ class CudaStep:
                                                          self.ng, self.lg, self.dmin,
                                                          self.dmax, self.icell, self.par, out)
         return out.copy_to_host()[:len(points)]
+
+    def wall_pressure(self, points):
+        """[m] the wall_pressure probe's fit at points [m, 3]; only these cross."""
+        pts = cuda.to_device(np.ascontiguousarray(points, float))
+        out = cuda.device_array(max(len(points), 1))
+        self._wall_fit[_blocks(len(points)), THREADS](pts, self.S, self.kind, self.cstart,
+                                                      self.ng, self.lg, self.dmin, self.dmax,
+                                                      self.icell, self.par, self.two_d, out)
+        return out.copy_to_host()[:len(points)]
+
+    def energy_flux(self, n, x0, reach, length, mass, gx, gz, z_s):
+        """The energy_flux probe at x0 [W/m] (FluidSolver._energy_flux); NaN with no fluid
+        within reach. Summed by atomics, so equal to the CPU's up to the order of addition."""
+        out = cuda.to_device(np.zeros(1))
+        counted = cuda.to_device(np.zeros(1, np.int64))
+        self._energy_flux[_blocks(n), THREADS](self.S, self.kind, n, x0, reach, length, mass,
+                                               gx, gz, z_s, out, counted)
+        return float(out.copy_to_host()[0]) if int(counted.copy_to_host()[0]) else math.nan
 
     def spread_point_forces(self, points, forces):
         """Adds the point forces to the accelerations; returns the points with no fluid."""
@@ -826,8 +971,17 @@ class CudaStep:
     def damping(self, n, dt):
         self._damping[_blocks(n), THREADS](self.S, self.kind, n, dt, self.zones)
 
+    def shifting(self, n, coef_h_dt, tfs, dim, max_step):
+        self._shifting[_blocks(n), THREADS](self.S, self.kind, self.sh, n, coef_h_dt, tfs, dim,
+                                            max_step)
+
     def synchronize(self):
         cuda.synchronize()
+
+    def memory_bytes(self) -> int:
+        """Bytes of device memory this step holds (every device array it allocated; the
+        kernels' code and Numba's own buffers are not counted)."""
+        return int(sum(v.nbytes for v in vars(self).values() if hasattr(v, "copy_to_host")))
 
 
 def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
@@ -841,15 +995,15 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
     v_i8, v_k = nt.Array(i8, 1, "C"), nt.Array(nt.int8, 1, "C")
     px, py, pz = (bool(p) for p in periodic)
     interact = _interaction(features.dim, features.visc, features.ddt, px, py, pz,
-                            features.bodies, features.body_dynamic)
+                            features.bodies, features.body_dynamic, features.shift)
     zero, cells, chunk_sums, scan_sums, chunk_scan, scatter, order_cells, removed, reorder = \
         _binning(px, py, pz)
     predictor, corrector, verlet, dt_inputs, set_body_motion, body_forces, damping, \
-        sps_update = _step_kernels()
-    interpolate, spread = _points(px, py, pz)
+        sps_update, shifting = _step_kernels()
+    interpolate, spread, wall_fit, mdbc = _points(px, py, pz)
     sigs = {
         "interact": (interact, (i8, m_f8, v_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, m_f8,
-                                m_f8, m_f8)),
+                                m_f8, m_f8, m_f8)),
         "zero": (zero, (v_i8, i8)),
         "cells": (cells, (i8, m_f8, v_f8, v_f8, v_f8, v_i8, v_f8, v_i8, v_i8, v_i8)),
         "chunk_sums": (chunk_sums, (v_i8, i8, i8, v_i8)),
@@ -868,10 +1022,17 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
         "body_forces": (body_forces, (m_f8, v_k, v_i8, i8, i8, f8, m_f8, v_i8)),
         "damping": (damping, (m_f8, v_k, i8, f8, m_f8)),
         "sps_update": (sps_update, (m_f8, m_f8, m_f8, v_k, i8, f8, f8)),
+        "shifting": (shifting, (m_f8, v_k, m_f8, i8, f8, f8, f8, f8)),
         "interpolate": (interpolate, (m_f8, m_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8,
                                       v_f8, m_f8)),
         "spread": (spread, (m_f8, m_f8, m_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, v_f8,
                             m_f8, v_i8)),
+        "wall_fit": (wall_fit, (m_f8, m_f8, v_k, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, v_f8, b1,
+                                v_f8)),
+        "mdbc": (mdbc, (i8, m_f8, v_f8, v_k, v_i8, m_f8, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, v_f8, b1,
+                        i8)),
+        "energy_flux": (_flux_kernel(), (m_f8, v_k, i8, f8, f8, f8, f8, f8, f8, f8, v_f8,
+                                         v_i8)),
     }
     # numba-cuda asks the current device for its compute capability when a kernel calls a
     # device function; with no GPU there is none, so the check answers for it

@@ -1207,64 +1207,53 @@ def _solve_in_place(M, b, m):
 
 
 @nb.njit(cache=True)
-def ghost_fit(point, col_field, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, two_d,
-              rows, w, dr, M, rhs, out):
-    """Fit the field S[:, col_field] of the fluid around a point to first order, phi(x) = phi_g +
-    grad phi . (x - x_g), by the corrected kernel sums of the method:
-        sum_b V_b [W, grad W] phi_b = sum_b V_b [W, grad W] (1, -(x_g - x_b)) (phi_g, grad phi)
-    (grad W taken at the point, V_b = m / rho_b; 2-D leaves out y). out[0] = phi_g,
-    out[1:4] = grad phi, out[4:7] = the Shepard average of the velocity, out[7] = sum V_b W.
-    Returns FIT_LINEAR; FIT_SHEPARD (out[0] the Shepard average, no gradient) where the
-    matrix is near singular or the kernel barely wetted; FIT_NONE where no fluid is in
-    reach. rows, w, dr, M [6, 4] (the matrix in its first rows), rhs [4]: the caller's
-    scratch."""
-    k = point_neighbours(point, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, rows, w,
-                         dr)
-    for j in range(8):
-        out[j] = 0.0
-    if k <= 0:
-        return FIT_NONE
-    m_dim = 3 if two_d else 4
+def fit_clear(M, rhs, out):
+    """Zero the sums of a first-order fit (fit_add) before its first neighbour."""
     for i in range(4):
         rhs[i] = 0.0
         for j in range(4):
             M[i, j] = 0.0
-    wr = M[4]        # one neighbour's row weights V_b [W, grad W] (2-D: no y) ...
+    for j in range(8):
+        out[j] = 0.0
+
+
+@nb.njit(cache=True)
+def fit_add(M, rhs, out, vw, f, rx, ry, rz, phi, vx, vy, vz, two_d):
+    """One fluid neighbour b's share of the fit at a point (ghost_fit): vw = V_b W, f = V_b
+    c_grad t3 (grad W over r), r = point - x_b, phi its field value, v its velocity. M's
+    rows 4 and 5 are scratch. Written once for the CPU (ghost_fit) and the CUDA kernel."""
+    wr = M[4]        # the row weights V_b [W, grad W] (2-D: no y) ...
     col = M[5]       # ... and columns (1, x_g - x_b) (2-D: no y)
-    inv_h = par[P_INV_H]
-    c_grad = par[P_CGRAD]
-    m = par[P_MASS]
-    sw = 0.0
-    for i in range(k):
-        b = rows[i]
-        vw = w[i]                     # V_b W
-        rx = dr[i, 0]
-        ry = dr[i, 1]
-        rz = dr[i, 2]
-        # grad W(x_g - x_b) at the point, times V_b
-        f = c_grad * wendland_t3(math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h) * m / S[b, 6]
-        phi = S[b, col_field]
-        sw += vw
-        out[4] += vw * S[b, 3]
-        out[5] += vw * S[b, 4]
-        out[6] += vw * S[b, 5]
-        wr[0] = vw
-        col[0] = 1.0
-        wr[1] = f * rx
-        col[1] = rx
-        if two_d:
-            wr[2] = f * rz
-            col[2] = rz
-        else:
-            wr[2] = f * ry
-            col[2] = ry
-            wr[3] = f * rz
-            col[3] = rz
-        for r in range(m_dim):
-            for c in range(m_dim):
-                M[r, c] += wr[r] * col[c]
-            rhs[r] += wr[r] * phi
-    out[7] = sw
+    out[7] += vw
+    out[4] += vw * vx
+    out[5] += vw * vy
+    out[6] += vw * vz
+    wr[0] = vw
+    col[0] = 1.0
+    wr[1] = f * rx
+    col[1] = rx
+    m_dim = 3
+    if two_d:
+        wr[2] = f * rz
+        col[2] = rz
+    else:
+        wr[2] = f * ry
+        col[2] = ry
+        wr[3] = f * rz
+        col[3] = rz
+        m_dim = 4
+    for r in range(m_dim):
+        for c in range(m_dim):
+            M[r, c] += wr[r] * col[c]
+        rhs[r] += wr[r] * phi
+
+
+@nb.njit(cache=True)
+def fit_finish(M, rhs, out, two_d):
+    """Solve the fit from its sums (fit_add); returns FIT_LINEAR, FIT_SHEPARD or FIT_NONE
+    as ghost_fit documents, with out[0] = phi_g, out[1:4] = grad phi, out[4:7] the Shepard
+    velocity."""
+    sw = out[7]
     if not sw > 0.0:
         return FIT_NONE
     for j in range(4, 7):
@@ -1273,7 +1262,7 @@ def ghost_fit(point, col_field, S, kind, cstart, ng, lg, dmin, dmax, icell, per,
     if sw < FIT_WET_MIN:
         out[0] = shepard
         return FIT_SHEPARD
-    det = _solve_in_place(M, rhs, m_dim)
+    det = _solve_in_place(M, rhs, 3 if two_d else 4)
     if not abs(det) >= FIT_DET_MIN:
         out[0] = shepard
         return FIT_SHEPARD
@@ -1287,6 +1276,38 @@ def ghost_fit(point, col_field, S, kind, cstart, ng, lg, dmin, dmax, icell, per,
         out[2] = -rhs[2]
         out[3] = -rhs[3]
     return FIT_LINEAR
+
+
+@nb.njit(cache=True)
+def ghost_fit(point, col_field, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, two_d,
+              rows, w, dr, M, rhs, out):
+    """Fit the field S[:, col_field] of the fluid around a point to first order, phi(x) = phi_g +
+    grad phi . (x - x_g), by the corrected kernel sums of the method:
+        sum_b V_b [W, grad W] phi_b = sum_b V_b [W, grad W] (1, -(x_g - x_b)) (phi_g, grad phi)
+    (grad W taken at the point, V_b = m / rho_b; 2-D leaves out y). out[0] = phi_g,
+    out[1:4] = grad phi, out[4:7] = the Shepard average of the velocity, out[7] = sum V_b W.
+    Returns FIT_LINEAR; FIT_SHEPARD (out[0] the Shepard average, no gradient) where the
+    matrix is near singular or the kernel barely wetted; FIT_NONE where no fluid is in
+    reach. rows, w, dr, M [6, 4] (the matrix in its first rows), rhs [4]: the caller's
+    scratch. The sums are fit_add's, the solution fit_finish's (the CUDA path calls both)."""
+    k = point_neighbours(point, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, rows, w,
+                         dr)
+    fit_clear(M, rhs, out)
+    if k <= 0:
+        return FIT_NONE
+    inv_h = par[P_INV_H]
+    c_grad = par[P_CGRAD]
+    m = par[P_MASS]
+    for i in range(k):
+        b = rows[i]
+        rx = dr[i, 0]
+        ry = dr[i, 1]
+        rz = dr[i, 2]
+        # grad W(x_g - x_b) at the point over r, times V_b
+        f = c_grad * wendland_t3(math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h) * m / S[b, 6]
+        fit_add(M, rhs, out, w[i], f, rx, ry, rz, S[b, col_field], S[b, 3], S[b, 4], S[b, 5],
+                two_d)
+    return fit_finish(M, rhs, out, two_d)
 
 
 @nb.njit(cache=True)
@@ -1307,7 +1328,74 @@ def wall_pressure(points, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par, 
         out[j] = res[0] if how != FIT_NONE else np.nan
 
 
+@nb.njit(cache=True)
+def energy_flux_row(S, kind, i, x0, reach, length, mass, gx, gz, z_s):
+    """Particle i's share of the energy flux through the vertical section at x0 (2-D;
+    FluidSolver._energy_flux has the formula): (whether it counts, its share). Boundary
+    particles and fluid beyond the bell's reach 2h do not count; length > 0 wraps a
+    periodic x. Written once for the CPU (energy_flux) and the CUDA kernel."""
+    if kind[i] != FLUID:
+        return False, 0.0
+    s = S[i, 0] - x0
+    if length > 0.0:
+        s -= length * math.floor(s / length + 0.5)
+    if not abs(s) < reach:
+        return False, 0.0
+    q = s / reach
+    wgt = 15.0 / (16.0 * reach) * (1.0 - q * q) ** 2
+    vx = S[i, 3]
+    speed2 = vx * vx + S[i, 4] * S[i, 4] + S[i, 5] * S[i, 5]
+    # -g . (r - r_s): the potential per unit mass above the still-water point
+    pot = -(gx * (S[i, 0] - x0) + gz * (S[i, 2] - z_s))
+    energy = S[i, 7] * mass / S[i, 6] + mass * (pot + 0.5 * speed2)
+    return True, wgt * energy * vx
+
+
+@nb.njit(cache=True)
+def energy_flux(S, kind, n, x0, reach, length, mass, gx, gz, z_s):
+    """The energy flux [W/m] through the section at x0: the sum of energy_flux_row over the
+    particles; NaN when no fluid is within reach."""
+    total = 0.0
+    counted = 0
+    for i in range(n):
+        near, share = energy_flux_row(S, kind, i, x0, reach, length, mass, gx, gz, z_s)
+        if near:
+            total += share
+            counted += 1
+    return total if counted > 0 else np.nan
+
+
 SLIP_WALL, SLIP_NO_SLIP, SLIP_FREE = 0, 1, 2
+
+
+@nb.njit(cache=True)
+def mdbc_row(S, k, kk, how, res, gx, gy, gz, rho0, b_tait, slip):
+    """Boundary particle k (kind kk) from the fit at its ghost (ghost_fit's return `how` and
+    its res; g = (gx, gy, gz) the offset to the ghost): its density, pressure and, on fixed
+    walls, slip velocity, as mdbc_update documents. Written once for the CPU loop and the
+    CUDA kernel."""
+    if how == FIT_NONE:    # (the fit left the velocity sums at zero)
+        rho = rho0
+    elif how == FIT_LINEAR:
+        rho = res[0] - (res[1] * gx + res[2] * gy + res[3] * gz)
+    else:
+        rho = res[0]
+        if res[7] < FIT_WET_MIN and rho < rho0:
+            rho = rho0
+    S[k, 6] = rho
+    S[k, 7] = tait_pressure(rho, rho0, b_tait)
+    if kk == BOUND and slip == SLIP_NO_SLIP:
+        S[k, 3] = -res[4]
+        S[k, 4] = -res[5]
+        S[k, 5] = -res[6]
+    elif kk == BOUND and slip == SLIP_FREE:
+        # the fluid's tangential velocity, its normal one reversed: the wall keeps its
+        # impermeability (copying the normal part too would leave an approaching particle
+        # no relative normal velocity to be stopped by)
+        vn = (res[4] * gx + res[5] * gy + res[6] * gz) / (gx * gx + gy * gy + gz * gz)
+        S[k, 3] = res[4] - 2.0 * vn * gx
+        S[k, 4] = res[5] - 2.0 * vn * gy
+        S[k, 5] = res[6] - 2.0 * vn * gz
 
 
 @lru_cache(maxsize=None)
@@ -1356,43 +1444,28 @@ def mdbc_kernel(parallel: bool):
                 g[2] = S[k, 2] + gz
                 how = ghost_fit(g, 6, S, kind, cstart, ng, lg, dmin, dmax, icell, per, par,
                                 two_d, rows, w, dr, M, rhs, res)
-                if how == FIT_NONE:    # (ghost_fit left the velocity sums at zero)
-                    rho = rho0
-                elif how == FIT_LINEAR:
-                    rho = res[0] - (res[1] * gx + res[2] * gy + res[3] * gz)
-                else:
-                    rho = res[0]
-                    if res[7] < FIT_WET_MIN and rho < rho0:
-                        rho = rho0
-                S[k, 6] = rho
-                S[k, 7] = tait_pressure(rho, rho0, b_tait)
-                if kk == BOUND and slip == SLIP_NO_SLIP:
-                    S[k, 3] = -res[4]
-                    S[k, 4] = -res[5]
-                    S[k, 5] = -res[6]
-                elif kk == BOUND and slip == SLIP_FREE:
-                    # the fluid's tangential velocity, its normal one reversed: the wall
-                    # keeps its impermeability (copying the normal part too would leave an
-                    # approaching particle no relative normal velocity to be stopped by)
-                    vn = (res[4] * gx + res[5] * gy + res[6] * gz) / (gx * gx + gy * gy
-                                                                      + gz * gz)
-                    S[k, 3] = res[4] - 2.0 * vn * gx
-                    S[k, 4] = res[5] - 2.0 * vn * gy
-                    S[k, 5] = res[6] - 2.0 * vn * gz
+                mdbc_row(S, k, kk, how, res, gx, gy, gz, rho0, b_tait, slip)
 
     return mdbc_update
 
 
+@nb.njit(cache=True)
+def shift_row(S, kind, sh, i, coef_h_dt, tfs, dim, max_step):
+    """Move fluid particle i by its shift (physics.shift_displacement) from its sums grad C,
+    div r (sh[i]). Written once for the CPU loop (apply_shifting) and the CUDA kernel."""
+    if kind[i] != FLUID:
+        return
+    speed = math.sqrt(S[i, 3] * S[i, 3] + S[i, 4] * S[i, 4] + S[i, 5] * S[i, 5])
+    dx, dy, dz = shift_displacement(sh[i, 0], sh[i, 1], sh[i, 2], sh[i, 3], speed, coef_h_dt,
+                                    tfs, dim, max_step)
+    S[i, 0] += dx
+    S[i, 1] += dy
+    S[i, 2] += dz
+
+
 @nb.njit(cache=True, nogil=True)
 def apply_shifting(S, kind, sh, n, coef_h_dt, tfs, dim, max_step):
-    """Move each fluid particle by its shift (physics.shift_displacement) from the sums
-    grad C, div r of the last interaction (sh). Called after the step's position update."""
+    """Move each fluid particle by its shift from the sums grad C, div r of the last
+    interaction (sh). Called after the step's position update."""
     for i in range(n):
-        if kind[i] != FLUID:
-            continue
-        speed = math.sqrt(S[i, 3] * S[i, 3] + S[i, 4] * S[i, 4] + S[i, 5] * S[i, 5])
-        dx, dy, dz = shift_displacement(sh[i, 0], sh[i, 1], sh[i, 2], sh[i, 3], speed,
-                                        coef_h_dt, tfs, dim, max_step)
-        S[i, 0] += dx
-        S[i, 1] += dy
-        S[i, 2] += dz
+        shift_row(S, kind, sh, i, coef_h_dt, tfs, dim, max_step)

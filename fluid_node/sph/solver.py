@@ -26,9 +26,6 @@ WAVEMAKER_BODY = "wavemaker"
 SNAPSHOT_KINDS = {"fluid": 0, "wall": 1, "moving": 2, "body": 3}
 
 
-# probe kinds the CUDA path computes on the host, from a copy of the particles
-HOST_PROBES = ("wall_pressure", "energy_flux")
-
 
 class FluidDivergence(RuntimeError):
     """The fluid solution has gone bad; the message says what (and `reason` in one word:
@@ -282,17 +279,14 @@ class FluidSolver:
         why = gpu.available()
         if why is not None:
             raise CaseError(f"{origin}: fluid.device = 'cuda': {why}")
-        missing = [name for name, used in (
-            ("shifting", self.features.shift),
-            ("boundary = 'mdbc' (or mdbc body envelopes)", self.mdbc),
-            ("wave_cell.relax_length > 0", self._relax is not None)) if used]
-        if missing:
+        if self._relax is not None:   # the stream-function wave is evaluated on the host
             raise CaseError(f"{origin}: fluid.device = 'cuda' does not support "
-                            f"{'; '.join(missing)} yet: use device = 'cpu' for this case "
+                            "wave_cell.relax_length > 0 yet: use device = 'cpu' for this case "
                             "(docs/fluid.md, GPU)")
         return gpu.CudaStep(self.features, len(self.S), int(self._ng.prod()), self._par,
                             self.dmin, self.dmax, self._icell, self._ng, self._lg, self._per,
-                            len(self._body_pos), self._damping)
+                            len(self._body_pos), self._damping,
+                            ghosts=self._gnor if self.mdbc else None, slip=self._slip)
 
     def _sync_host(self):
         """Bring the host arrays up to the device's state (CUDA path; a no-op on the CPU)."""
@@ -403,6 +397,8 @@ class FluidSolver:
         self._body_vel[sl] = velocities
         if ghosts is not None:
             self._gnor[self._body_id0 + sl.start:self._body_id0 + sl.stop] = ghosts
+            if self._gpu is not None:
+                self._gpu.set_ghosts(self._body_id0 + sl.start, ghosts)
         found = self._place_bodies()
         if found != len(self._body_pos):
             self._fail("lost", f"{len(self._body_pos) - found} body particles left the domain")
@@ -459,6 +455,8 @@ class FluidSolver:
         return res[:, 2:5].copy(), res[:, 0].copy()
 
     def _wall_pressure(self, pts: np.ndarray) -> np.ndarray:
+        if self._gpu is not None:
+            return self._gpu.wall_pressure(pts)
         out = np.empty(len(pts))
         sc.wall_pressure(pts, self.S, self.kind, self._cstart, self._ng, self._lg, self.dmin,
                          self.dmax, self._icell, self._per, self._par, self.dim == 2, out)
@@ -714,6 +712,8 @@ class FluidSolver:
                 sc.apply_shifting(self.S, self.kind, self.sh, 0, 0.0, 1.5, 2.0, 0.0)
             if any(kind == "wall_pressure" for _, kind, _ in self._probes):
                 self._wall_pressure(np.zeros((1, 3)))
+            if any(kind == "energy_flux" for _, kind, _ in self._probes):
+                self._energy_flux(0.0)
             if self._point_forces is not None:
                 sc.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)), self.S, self.kind,
                                        self._cstart, self._ng, self._lg, self.dmin, self.dmax,
@@ -736,13 +736,17 @@ class FluidSolver:
             g.body_forces(0, self._body_id0, self._body_force)
         if self._damping is not None:
             g.damping(0, 0.0)
+        if self._shift is not None:
+            g.shifting(0, 0.0, 1.5, 2.0, 0.0)
         if self._point_forces is not None:
             g.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)))
         g.interpolate(np.zeros((1, 3)))
         g.download(self.S, self.S0, self.kind, self.ids, self._cstart, 0)   # the cell starts
-        if any(kind == "wall_pressure" for _, kind, _ in self._probes):
-            self._wall_pressure(np.zeros((1, 3)))
         self._host_stale = False
+        if any(kind == "wall_pressure" for _, kind, _ in self._probes):
+            g.wall_pressure(np.zeros((1, 3)))
+        if any(kind == "energy_flux" for _, kind, _ in self._probes):
+            g.energy_flux(0, 0.0, 1.0, 0.0, 1.0, 0.0, -9.81, 0.0)
 
     def _bin(self, with_s0: bool):
         # Verlet keeps t^{n-1} in S0 from step to step: it moves with its particles
@@ -889,8 +893,11 @@ class FluidSolver:
                                                  dt, self.rho0)
         if self._shift is not None:   # with the grad C of the step's (last) interaction
             coef_h, tfs, dim, max_step = self._shift
-            sc.apply_shifting(self.S, self.kind, self.sh, self.n, coef_h * dt, tfs, dim,
-                              max_step)
+            if self._gpu is not None:
+                self._gpu.shifting(self.n, coef_h * dt, tfs, dim, max_step)
+            else:
+                sc.apply_shifting(self.S, self.kind, self.sh, self.n, coef_h * dt, tfs, dim,
+                                  max_step)
         if self.features.bodies:   # where the bodies moved to over the step
             self._body_pos += dt * self._body_vel
         if self._damping is not None:
@@ -1025,7 +1032,14 @@ class FluidSolver:
                 "potential": -self.mass * float((x @ self.gravity).sum()),
                 "elastic": self.mass * float(e.sum())}
 
+    def device_memory_bytes(self) -> int:
+        """Bytes of GPU memory the particle and cell arrays hold (0 with fluid.device =
+        "cpu"); fluid_node.section.estimate_device_memory predicts it from the case."""
+        return 0 if self._gpu is None else self._gpu.memory_bytes()
+
     def memory_bytes(self) -> int:
+        """Bytes of host memory the particle and cell arrays hold (with fluid.device =
+        "cuda" the host mirror, device_memory_bytes apart)."""
         arrs = [self.S, self.S0, self.A, self.kind, self.ids, self.tau, self.gv, self._gnor,
                 self.sh, self._cell,
                 self._perm, self._cellid, self._scratch, self._iscratch, self._counts,
@@ -1060,26 +1074,12 @@ class FluidSolver:
         x by the bell w(s) = 15 / (16 R) (1 - (s / R)^2)^2, |s| < R = 2h, whose integral is 1.
         The potential from the still-water level z_s keeps the large oscillating term
         rho g z_s u, whose mean vanishes with the mean mass flux, out of each sample's noise."""
-        n = self.n
-        fluid = self.kind[:n] == sc.FLUID
-        st = self.S[:n]
-        reach = 2.0 * self.h
-        s_x = st[:, 0] - x0
-        if self._per[0]:
-            length = self.dmax[0] - self.dmin[0]
-            s_x = s_x - length * np.round(s_x / length)
-        near = fluid & (np.abs(s_x) < reach)
-        if not near.any():
-            return float("nan")
-        a = st[near]
-        q = s_x[near] / reach
-        wgt = 15.0 / (16.0 * reach) * (1.0 - q * q) ** 2
-        vol = self.mass / a[:, 6]
-        speed2 = (a[:, 3:6] ** 2).sum(axis=1)
-        # -g . (r - r_s): the potential per unit mass above the still-water point
-        pot = -(self.gravity[0] * (a[:, 0] - x0) + self.gravity[2] * (a[:, 2] - self._z_surface))
-        energy = a[:, 7] * vol + self.mass * (pot + 0.5 * speed2)
-        return float((wgt * energy * a[:, 3]).sum())
+        length = self.dmax[0] - self.dmin[0] if self._per[0] else 0.0
+        args = (x0, 2.0 * self.h, length, self.mass, self.gravity[0], self.gravity[2],
+                self._z_surface)
+        if self._gpu is not None:
+            return self._gpu.energy_flux(self.n, *args)
+        return float(sc.energy_flux(self.S, self.kind, self.n, *args))
 
     def probe_layout(self) -> dict:
         """Name -> shape of one sample: () for pressure and elevation, (dim,) for velocity."""
@@ -1103,8 +1103,6 @@ class FluidSolver:
         elevation [m] (highest point of the gauge line where the kernel fluid fraction is
         >= 0.5, linearly interpolated; NaN if dry). NaN pressure/velocity: no fluid there."""
         self._ensure_forces()  # makes the cell list current for the present positions
-        if any(kind in HOST_PROBES for _, kind, _ in self._probes):
-            self._sync_host()   # the CUDA path computes the others on the device
         out = {}
         for name, kind, pts in self._probes:
             if kind == "wall_pressure":

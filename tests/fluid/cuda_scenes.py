@@ -13,6 +13,8 @@ import time
 import numpy as np
 
 from fluid_node.sph import FluidDivergence, FluidSolver
+from fluid_node.sph.geometry import ghost_offsets
+from fluid_node.sph.section import normalise
 from tests.fluid.cases import dam_break_2d, dam_break_3d
 from tests.fluid.test_periodic import box
 from tests.fluid.test_wavemaker import flume
@@ -43,16 +45,25 @@ def _gap(a, b):
 
 
 def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=False,
-            point_forces=False, sample=None):
+            point_forces=False, sample=None, mdbc_bodies=()):
     """Step a CPU and a CUDA solver of the same section with the CPU's dt; returns the
     largest relative gaps over the steps, per field, and whether the cell order matched."""
-    kw = dict(bodies=bodies, body_pressure=body_pressure) if bodies else {}
+    kw = dict(bodies=bodies, body_pressure=body_pressure, mdbc_bodies=mdbc_bodies) \
+        if bodies else {}
     if point_forces:
         kw["point_forces"] = True
     cpu = FluidSolver(dict(sec, threads=1), **kw)
     gpu = FluidSolver(dict(sec, threads=1, device="cuda"), **kw)
     gaps = {"position": 0.0, "velocity": 0.0, "density": 0.0, "acceleration": 0.0, "dt": 0.0}
     same_order = True
+    probes_read_host = False
+    downloads = []          # the CUDA step's copies of the particle arrays to the host
+    download = gpu._gpu.download
+
+    def counted_download(*args, **kw):
+        downloads.append(1)
+        return download(*args, **kw)
+    gpu._gpu.download = counted_download
     for k in range(steps):
         if move is not None:
             for s in (cpu, gpu):
@@ -65,11 +76,28 @@ def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=Fal
                                    _gap(cpu.A[:cpu.n][oc, :5], gpu._gpu.forces(gpu.n)[og, :5]))
         cpu.step(dt)
         gpu.step(dt)
+        # after every step but the last, while the host mirror is behind the device (so a
+        # probe that read the host would copy), and where the forces sampling makes current
+        # are the next step's own (no extra interaction: the simulator pays dearly for them)
+        if probes and k < steps - 1:
+            copies = len(downloads)
+            pc, pg = cpu.sample_probes(), gpu.sample_probes()
+            # every probe is computed on the device: sampling copies no particle array back
+            probes_read_host |= len(downloads) > copies
+            gaps.setdefault("probes", 0.0)
+            for name in pc:
+                gaps["probes"] = max(gaps["probes"], _gap(np.atleast_1d(pc[name]),
+                                                          np.atleast_1d(pg[name])))
         a, ida = _by_id(cpu)
         b, idb = _by_id(gpu)
         same_order &= bool(len(ida) == len(idb) and (ida == idb).all())
         for f in ("position", "velocity", "density"):
             gaps[f] = max(gaps[f], _gap(a[f], b[f]))
+        if cpu.features.shift:   # the last interaction's grad C and div r, by particle id
+            gaps.setdefault("shift_sums", 0.0)
+            gaps["shift_sums"] = max(gaps["shift_sums"], _gap(
+                cpu.sh[:cpu.n][np.argsort(cpu.ids[:cpu.n])],
+                gpu._gpu.sh[:gpu.n].copy_to_host()[np.argsort(gpu.ids[:gpu.n])]))
         if bodies:
             for name in bodies:
                 gaps.setdefault("body_force", 0.0)
@@ -87,13 +115,8 @@ def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=Fal
             gaps.setdefault("dry_points", 0.0)
             gaps["dry_points"] = max(gaps["dry_points"],
                                      abs(cpu.point_forces_dry() - gpu.point_forces_dry()))
-        if probes:
-            pc, pg = cpu.sample_probes(), gpu.sample_probes()
-            gaps.setdefault("probes", 0.0)
-            for name in pc:
-                gaps["probes"] = max(gaps["probes"], _gap(np.atleast_1d(pc[name]),
-                                                          np.atleast_1d(pg[name])))
     return {"gaps": gaps, "same_order": same_order, "n": cpu.n,
+            "probes_read_host": probes_read_host,
             "counts_equal": cpu.particle_counts() == gpu.particle_counts(),
             "time": cpu.time, "compile_seconds": gpu.compile_seconds}
 
@@ -155,11 +178,10 @@ def scene_point_forces():
 
 
 def scene_dam_break_2d():
-    """DBC tank, artificial viscosity, Fourtakas diffusion, symplectic; a pressure probe."""
+    """DBC tank, artificial viscosity, Fourtakas diffusion, symplectic; every probe kind."""
     sec = dam_break_2d(res=6, probes={"p": {"kind": "pressure", "point": [0.1, 0.05]},
                                       "u": {"kind": "velocity", "point": [0.15, 0.1]},
                                       "eta": {"kind": "elevation", "point": [0.1]},
-                                      # these two read the host's copy of the particles
                                       "wall": {"kind": "wall_pressure", "point": [0.0, 0.05]},
                                       "flux": {"kind": "energy_flux", "point": [0.2]}})
     return compare(sec, 6, probes=True)
@@ -193,13 +215,15 @@ def scene_body_dynamic():
 
 
 def scene_dam_break_3d():
-    """3-D, periodic in y, DBC walls, Verlet (one wall layer, a short tank and one force
+    """3-D, periodic in y, DBC walls, Verlet, a wall_pressure probe (one wall layer, a short tank and one force
     evaluation per step: the simulator's time goes with the pairs evaluated)."""
     a, w, length = 0.25, 4.6, 3.0
     sec = dam_break_3d(a=a, res=2, width=w, length=length, integrator="verlet", boxes=[
         dict(min=[0.0, 0.0, 0.0], max=[length * a, w * a, 2.5 * a], layers=1,
-             open=["y-", "y+", "z+"])])
-    return compare(sec, 2)
+             open=["y-", "y+", "z+"])],
+        probes={"wall": {"kind": "wall_pressure", "point": [0.0, 0.5 * w * a, 0.06]},
+                "p": {"kind": "pressure", "point": [0.05, 0.5 * w * a, 0.05]}})
+    return compare(sec, 2, probes=True)
 
 
 def scene_loss_and_nonfinite():
@@ -231,10 +255,66 @@ def scene_loss_and_nonfinite():
     return out
 
 
+def scene_shifting():
+    """Particle shifting (with its free-surface treatment) on a collapsing column; and how
+    far shifting moved the particles on the CPU (the same steps without it), in dp, so that
+    the comparison is seen to cover a shift that happened."""
+    sec = dam_break_2d(res=6, shifting={})
+    out = compare(sec, 5)
+    on, off = (FluidSolver(dict(sec, threads=1)),
+               FluidSolver(dict(sec, threads=1, shifting=None)))
+    for _ in range(5):
+        dt = on.stable_dt()
+        off.stable_dt()
+        on.step(dt)
+        off.step(dt)
+    a, b = _by_id(on)[0]["position"], _by_id(off)[0]["position"]
+    out["shift_dp"] = float(np.abs(a - b).max() / sec["dp"])
+    return out
+
+
+def scene_mdbc():
+    """mDBC: free-slip tank walls and a moving mDBC body inside a collapsing column, its
+    ghosts set with its motion (as the fluid node does for an envelope); then no-slip walls
+    and a wall_pressure probe."""
+    dp = 0.02
+    sec = dict(dimensions=2, dp=dp, boundary="mdbc", mdbc_slip="free_slip",
+               boxes=[dict(min=[0.0, 0.0], max=[0.4, 0.3], layers=3, open=["z+"])],
+               fills=[dict(min=[0.0, 0.0], max=[0.16, 0.2])])
+    x0, z0 = 0.06, 0.06                                       # a 3 x 2 particle block
+    X, Z = np.meshgrid(x0 + dp * (np.arange(3) + 0.5), z0 + dp * (np.arange(2) + 0.5),
+                       indexing="ij")
+    body = np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], axis=1)
+    ghosts = ghost_offsets(normalise({**sec, "boxes": [dict(
+        kind="block", min=[x0, z0], max=[x0 + 3 * dp, z0 + 2 * dp], layers=3)]}), body)
+    vel = np.tile([0.2, 0.0, 0.0], (len(body), 1))
+
+    def move(s, k):
+        s.set_body_motion("b", body + vel * 1e-3 * k, vel, ghosts)
+    out = {"free_slip": compare(sec, 4, bodies={"b": body}, move=move, mdbc_bodies=["b"])}
+    sec = dict(sec, mdbc_slip="no_slip",
+               probes={"wall": {"kind": "wall_pressure", "point": [0.0, 0.05]}})
+    out["no_slip"] = compare(sec, 3, probes=True)
+    return out
+
+
+def scene_device_memory():
+    """Device bytes held by the CUDA step of two scenes (artificial viscosity, and laminar +
+    SPS, whose stresses live on the device too), with their particle capacity and cells."""
+    out = {}
+    for name, visc in (("artificial", "artificial"), ("sps", "laminar_sps")):
+        s = FluidSolver(dam_break_2d(res=48, threads=1, device="cuda",
+                                     viscosity=dict(model=visc)))
+        out[name] = {"bytes": s.device_memory_bytes(), "capacity": len(s.S),
+                     "cells": int(s._ng.prod()), "host_bytes": s.memory_bytes()}
+    return out
+
+
 SCENES = {"periodic_box": scene_periodic_box, "sps_box": scene_sps_box,
           "point_forces": scene_point_forces, "dam_break_2d": scene_dam_break_2d,
           "flume_verlet": scene_flume_verlet, "body_dynamic": scene_body_dynamic,
-          "dam_break_3d": scene_dam_break_3d, "loss_and_nonfinite": scene_loss_and_nonfinite}
+          "dam_break_3d": scene_dam_break_3d, "loss_and_nonfinite": scene_loss_and_nonfinite,
+          "shifting": scene_shifting, "mdbc": scene_mdbc, "device_memory": scene_device_memory}
 
 
 def main(names):

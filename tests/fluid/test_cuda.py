@@ -43,7 +43,7 @@ def scenes():
 
 
 SIDE_BY_SIDE = ["periodic_box", "sps_box", "point_forces", "dam_break_2d", "flume_verlet",
-                "body_dynamic", "dam_break_3d"]
+                "body_dynamic", "dam_break_3d", "shifting"]
 
 
 @needs_numba_cuda
@@ -53,8 +53,33 @@ def test_cuda_steps_match_the_cpu(scenes, name):
     res = scenes[name]
     assert res["same_order"], "the cell order differs from the CPU's"
     assert res["counts_equal"]
+    assert not res["probes_read_host"], "sampling the probes copied the particles to the host"
     for field, gap in res["gaps"].items():
         assert gap <= TOL, f"{name}: {field} differs by {gap:.3g} of its magnitude"
+
+
+@needs_numba_cuda
+@pytest.mark.slow
+def test_the_shifting_scene_shifts(scenes):
+    """The shifting scene's comparison covers a shift that happened: over its 5 steps the
+    particles moved at least 1e-6 dp against the same steps without shifting (the
+    comparison's gaps are 1e-11 of the positions' magnitude, about 1e-10 dp)."""
+    res = scenes["shifting"]
+    assert res["shift_dp"] > 1e-6, res["shift_dp"]
+    assert "shift_sums" in res["gaps"]
+
+
+@needs_numba_cuda
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["free_slip", "no_slip"])
+def test_cuda_mdbc_walls_and_bodies_match_the_cpu(scenes, variant):
+    """mDBC on the device: free-slip walls with a moving mDBC body whose ghosts come with
+    its motion, and no-slip walls with a wall_pressure probe; the same tolerance."""
+    res = scenes["mdbc"][variant]
+    assert res["same_order"] and res["counts_equal"]
+    assert not res["probes_read_host"]
+    for field, gap in res["gaps"].items():
+        assert gap <= TOL, f"mdbc {variant}: {field} differs by {gap:.3g} of its magnitude"
 
 
 @needs_numba_cuda
@@ -63,6 +88,23 @@ def test_cuda_drops_lost_particles_and_stops_on_non_finite(scenes):
     res = scenes["loss_and_nonfinite"]
     assert res["lost"] == [1, 1]
     assert res["reasons"] == ["nonfinite", "nonfinite"]
+
+
+@needs_numba_cuda
+@pytest.mark.slow
+def test_device_memory_is_what_cosim_check_counts(scenes):
+    """CudaStep's device arrays against fluid_node.section.estimate_device_memory, which
+    `cosim check` reports for a cuda case, given the same capacity and cells: equal up to
+    the fixed few hundred bytes of counters, parameters and body buffers (bound 4 KiB). An array per particle
+    left out of the figures, even of 1 B, adds at least the capacity (over 5 KiB here)."""
+    from fluid_node.section import DEVICE_SCAN_CHUNKS, estimate_device_memory
+    assert DEVICE_SCAN_CHUNKS == gpu.SCAN_CHUNKS
+    for name, visc in (("artificial", "artificial"), ("sps", "laminar_sps")):
+        m = scenes["device_memory"][name]
+        assert m["capacity"] > 5 * 1024
+        counted = estimate_device_memory({"device": "cuda", "viscosity": {"model": visc}},
+                                         {"total": m["capacity"], "cells": m["cells"]})
+        assert 0 <= m["bytes"] - counted <= 4096, (name, m, counted)
 
 
 @needs_numba_cuda
@@ -88,18 +130,18 @@ def test_results_do_not_depend_on_the_block_size():
 def test_every_kernel_compiles_to_ptx_for_sm90():
     """numba-cuda's compiler (not the simulator) accepts every kernel, for each branch set
     the solver can ask for: 2-D and 3-D, each viscosity model (laminar + SPS included) and
-    diffusion model, periodic axes, bodies with full or dynamic pressure."""
+    diffusion model, periodic axes, bodies with full or dynamic pressure, shifting."""
     pytest.importorskip("nvidia.cuda_nvcc", reason="nvidia-cuda-nvcc-cu12 (NVVM) not installed")
     code = r"""
 import json
 from fluid_node.sph import scheme as sc, cuda as g
-sets = [(2, 0, 2, (0, 0, 0), True, True), (2, 1, 1, (1, 0, 1), False, False),
-        (3, 0, 0, (0, 1, 0), True, False), (3, 1, 2, (1, 1, 1), False, False),
-        (3, 2, 2, (1, 1, 0), True, True)]
+sets = [(2, 0, 2, (0, 0, 0), True, True, True), (2, 1, 1, (1, 0, 1), False, False, False),
+        (3, 0, 0, (0, 1, 0), True, False, False), (3, 1, 2, (1, 1, 1), False, False, True),
+        (3, 2, 2, (1, 1, 0), True, True, False)]
 out = []
-for dim, visc, ddt, per, bodies, dyn in sets:
+for dim, visc, ddt, per, bodies, dyn, shift in sets:
     f = sc.Features(dim=dim, visc=visc, ddt=ddt, periodic=tuple(bool(p) for p in per),
-                    parallel=False, bodies=bodies, body_dynamic=dyn, shift=False)
+                    parallel=False, bodies=bodies, body_dynamic=dyn, shift=shift)
     out.append(g.compile_ptx(f, per))
 print(json.dumps(out))
 """
@@ -111,7 +153,8 @@ print(json.dumps(out))
     assert len(sizes) == 5
     for s in sizes:
         assert set(s) >= {"interact", "cells", "reorder", "corrector", "verlet", "damping",
-                          "sps_update", "interpolate", "spread"}
+                          "sps_update", "interpolate", "spread", "wall_fit", "mdbc",
+                          "energy_flux", "shifting"}
         assert all(v > 1000 for v in s.values())
 
 
@@ -138,7 +181,7 @@ from protocol.schema import CaseError
 from tests.fluid.cases import dam_break_2d
 from tests.fluid.test_wave_cell import WAVE, section
 relaxed = section(n=60, relax_length=0.75 * WAVE.wavelength, relax_x=0.0)
-for sec in (dam_break_2d(res=4, shifting={}), dam_break_2d(res=4, boundary="mdbc"), relaxed):
+for sec in (relaxed,):
     try:
         FluidSolver(dict(sec, device="cuda"))
         print("accepted", sec)
@@ -152,6 +195,6 @@ for sec in (dam_break_2d(res=4, shifting={}), dam_break_2d(res=4, boundary="mdbc
                        text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = r.stdout.strip().splitlines()
-    assert len(lines) == 3 and all(ln.startswith("refused: ") for ln in lines), lines
-    for ln, what in zip(lines, ("shifting", "mdbc", "relax_length")):
+    assert len(lines) == 1 and all(ln.startswith("refused: ") for ln in lines), lines
+    for ln, what in zip(lines, ("relax_length",)):
         assert "fluid.device = 'cuda' does not support" in ln and what in ln, ln
