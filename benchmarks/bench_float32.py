@@ -44,12 +44,19 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def _kernel(parallel: bool):
+def _kernel(parallel: bool, masked: bool):
+    """The pair terms' kernel, in one of two forms (a compile-time constant): "branchy"
+    leaves the inner loop at the distance test, as the shipped loop does; "masked" has no
+    branch in it (far candidates and the particle itself masked to zero: at r = 0 every term
+    vanishes), so that LLVM can vectorise it (reassoc on, which the sums' reduction needs and
+    the shipped loop does not use)."""
+    MASKED = bool(masked)
+    flags = {"contract", "arcp", "nsz"} | ({"reassoc"} if MASKED else set())
+
     # not cached: the LLVM IR of a build loaded from Numba's cache cannot be inspected, and
     # the check that the float32 build holds no double arithmetic needs it (compile time is
     # reported apart)
-    @nb.njit(cache=False, parallel=parallel, fastmath={"contract", "arcp", "nsz"},
-             error_model="numpy")
+    @nb.njit(cache=False, parallel=parallel, fastmath=flags, error_model="numpy")
     def pairs(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, fluid, pcell, cstart, ng, c, out):
         """out[a] = (ax, ay, az, drho/dt) without the factor m c_grad (as the shipped loop);
         c = (4h^2, 1/h, eta^2, kh_cs, 2 alpha h cs, rho0 g, 0, 0.5, 1) in the arrays' type."""
@@ -73,73 +80,6 @@ def _kernel(parallel: bool):
                     row = (oz * ny + oy) * nx
                     b0 = cstart[row + max(cx - 1, 0)]
                     b1 = cstart[row + min(cx + 2, nx)]
-                    for b in range(b0, b1):
-                        dx = xa - X[b]
-                        dy = ya - Y[b]
-                        dz = za - Z[b]
-                        r2 = dx * dx + dy * dy + dz * dz
-                        if r2 >= four_h2 or b == ai:
-                            continue
-                        t = one - half * (np.sqrt(r2) * inv_h)
-                        t3 = t * t * t
-                        grx = t3 * dx
-                        gry = t3 * dy
-                        grz = t3 * dz
-                        rdotgw = t3 * r2
-                        dvx = vxa - VX[b]
-                        dvy = vya - VY[b]
-                        dvz = vza - VZ[b]
-                        rhob = RHO[b]
-                        irhob = IRHO[b]
-                        r2e = r2 + eta2
-                        rho_sum = rhoa + rhob
-                        d_inv = one / (r2e * rho_sum)
-                        inv_r2e = d_inv * rho_sum
-                        inv_rho_sum = d_inv * r2e
-                        vdotr = dvx * dx + dvy * dy + dvz * dz
-                        vdotgw = dvx * grx + dvy * gry + dvz * grz
-                        both = fluid[b]
-                        dd = khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e \
-                            if both else zero
-                        dra += (rhoa * vdotgw + dd) * irhob
-                        pv = ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < zero else zero
-                        pf = pv - (pa + P[b]) * irhoa * irhob
-                        ax += pf * grx
-                        ay += pf * gry
-                        az += pf * grz
-            out[a, 0] = ax
-            out[a, 1] = ay
-            out[a, 2] = az
-            out[a, 3] = dra
-    return pairs
-
-
-def _masked_kernel(parallel: bool):
-    """The same terms with no branch in the inner loop (far candidates and the particle
-    itself masked to zero: at r = 0 every term vanishes), so that LLVM can vectorise it
-    (reassoc on, which the sums' reduction needs; the shipped loop does not use it)."""
-    @nb.njit(cache=False, parallel=parallel,
-             fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy")
-    def pairs(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, fluid, pcell, cstart, ng, c, out):
-        four_h2, inv_h, eta2, khcs, ah2, hyd = c[0], c[1], c[2], c[3], c[4], c[5]
-        zero, half, one = c[6], c[7], c[8]
-        nx, ny, nz = ng[0], ng[1], ng[2]
-        for a in nb.prange(X.shape[0]):
-            if not fluid[a]:
-                continue
-            xa, ya, za = X[a], Y[a], Z[a]
-            vxa, vya, vza = VX[a], VY[a], VZ[a]
-            rhoa, pa, irhoa = RHO[a], P[a], IRHO[a]
-            cx, cy, cz = pcell[a, 0], pcell[a, 1], pcell[a, 2]
-            ax = zero
-            ay = zero
-            az = zero
-            dra = zero
-            for oz in range(max(cz - 1, 0), min(cz + 2, nz)):
-                for oy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                    row = (oz * ny + oy) * nx
-                    b0 = cstart[row + max(cx - 1, 0)]
-                    b1 = cstart[row + min(cx + 2, nx)]
                     sx = zero
                     sy = zero
                     sz = zero
@@ -149,8 +89,14 @@ def _masked_kernel(parallel: bool):
                         dy = ya - Y[b]
                         dz = za - Z[b]
                         r2 = dx * dx + dy * dy + dz * dz
-                        t = one - half * (np.sqrt(r2) * inv_h)
-                        t3 = t * t * t if r2 < four_h2 else zero
+                        if MASKED:
+                            t = one - half * (np.sqrt(r2) * inv_h)
+                            t3 = t * t * t if r2 < four_h2 else zero
+                        else:
+                            if r2 >= four_h2 or b == ai:
+                                continue
+                            t = one - half * (np.sqrt(r2) * inv_h)
+                            t3 = t * t * t
                         grx = t3 * dx
                         gry = t3 * dy
                         grz = t3 * dz
@@ -266,10 +212,10 @@ def main():
            "llvm_target": llvm.get_host_cpu_name(), "builds": {}}
     loads = [os.getloadavg()[0]]
     ref = None      # the float64 branchy serial build's results: what the others are held to
-    for variant, make in (("branchy", _kernel), ("masked", _masked_kernel)):
+    for variant in ("branchy", "masked"):
         for threads, parallel in ((1, False), (2, True)):
             nb.set_num_threads(min(threads, nb.config.NUMBA_NUM_THREADS))
-            k = make(parallel)
+            k = _kernel(parallel, variant == "masked")
             args = {dt: _args(state, dt) for dt in (np.float64, np.float32)}
             t_c = time.perf_counter()
             for dt in (np.float64, np.float32):

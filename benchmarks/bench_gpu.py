@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -89,10 +90,13 @@ def _device() -> dict:
 
 
 def _scenes(names: list[str]) -> dict:
+    """The scenes' comparisons; after each, what is done so far goes to stdout as an @@
+    line, so that a part stopped by its time limit keeps the scenes it finished."""
     from tests.fluid import cuda_scenes
     out = {}
     for name in names:
         out[name] = cuda_scenes.SCENES[name]()
+        print("@@" + json.dumps(out), flush=True)
     return out
 
 
@@ -105,11 +109,12 @@ def _blade_cell(spec: dict) -> dict:
     args = [sys.executable, "-m", "broker.cli", "run", str(case), "--out", str(out),
             "--set", 'fluid.device="cuda"', "--set", f"run.end_time={spec['end_time']}"]
     t0 = time.perf_counter()
-    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True,
-                          timeout=spec["timeout"])
+    rc, stdout, stderr = _run_group(args, spec["timeout"])
     wall = time.perf_counter() - t0
-    res = {"rc": proc.returncode, "wall_s": wall, "end_time": spec["end_time"],
-           "tail": (proc.stderr + proc.stdout)[-1500:]}
+    res = {"rc": rc, "wall_s": wall, "end_time": spec["end_time"],
+           "tail": (stderr + stdout)[-1500:]}
+    if rc is None:
+        res["error"] = f"cosim run timed out after {spec['timeout']} s (its processes killed)"
     status = out / "status.json"
     if status.exists():
         res["status"] = json.loads(status.read_text())
@@ -131,23 +136,44 @@ def _blade_cell(spec: dict) -> dict:
     return res
 
 
+def _run_group(args: list, timeout: float) -> tuple:
+    """Run a command in its own process group; at the time limit the whole group is stopped
+    (a `cosim run` leaves no broker or node behind on the GPU). Returns (rc or None when it
+    timed out, its stdout, its stderr)."""
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+        return proc.returncode, out, err
+    except subprocess.TimeoutExpired:
+        # SIGTERM first: `cosim run` then stops its nodes (each in its own session; they
+        # also get SIGTERM from the kernel when the launcher dies)
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+        return None, out, err
+
+
 def _run_part(name: str, spec: dict, timeout: float) -> dict:
     """One part in its own process (Numba's CUDA target, or the simulator, is chosen at
-    import), with a hard time limit."""
+    import), with a hard time limit; a part that runs out keeps what it reported so far
+    (its last @@ line) beside the error."""
     code = (f"import json, sys; sys.path.insert(0, {str(ROOT)!r}); "
             f"from benchmarks.bench_gpu import {name}; "
             f"print('@@' + json.dumps({name}(json.loads({json.dumps(json.dumps(spec))}))))")
     t0 = time.perf_counter()
-    try:
-        r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                           text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return {"error": f"timed out after {timeout:.0f} s"}
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("@@")]
-    if r.returncode != 0 or not lines:
-        return {"error": f"rc {r.returncode}", "stderr": r.stderr[-2500:],
-                "seconds": time.perf_counter() - t0}
-    return json.loads(lines[-1][2:])
+    rc, out, err = _run_group([sys.executable, "-c", code], timeout)
+    lines = [ln for ln in out.splitlines() if ln.startswith("@@")]
+    partial = json.loads(lines[-1][2:]) if lines else {}
+    if rc is None:
+        return dict(partial, error=f"timed out after {timeout:.0f} s")
+    if rc != 0 or not lines:
+        return dict(partial, error=f"rc {rc}", stderr=err[-2500:],
+                    seconds=time.perf_counter() - t0)
+    return partial
 
 
 # the parts _run_part calls by name, each with its spec
@@ -177,9 +203,10 @@ def report(res: dict) -> str:
     lines += ["", "## CUDA against CPU, step for step (largest gap / field magnitude)", ""]
     flat = {}
     for name, r in res.get("scenes", {}).items():   # (the mdbc scene holds two variants)
-        if isinstance(r, dict) and "gaps" not in r and r and all(
-                isinstance(v, dict) and "gaps" in v for v in r.values()):
-            flat.update({f"{name} {k}": v for k, v in r.items()})
+        parts = {k: v for k, v in r.items() if isinstance(v, dict) and "gaps" in v} \
+            if isinstance(r, dict) and "gaps" not in r else {}
+        if parts:
+            flat.update({f"{name} {k}": v for k, v in parts.items()})
         else:
             flat[name] = r
     for name, r in flat.items():
@@ -222,10 +249,11 @@ def main():
                     help="tiny sizes and steps: checks the script (under the simulator)")
     ap.add_argument("--blade", action="store_true",
                     help="run part 5 only (the coupled 3-D blade cell), adding to gpu.json")
-    ap.add_argument("--budget", type=float, default=540.0,
+    ap.add_argument("--budget", type=float, default=None,
                     help="seconds the whole call may take (default 540: the device tool's "
-                         "10-minute command limit, less the copying of the results); each "
-                         "part stops at its own limit or at what is left of this")
+                         "10-minute command limit, less the copying of the results; 3600 "
+                         "with --smoke); each part stops at its own limit or at what is "
+                         "left of this")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -236,13 +264,14 @@ def main():
         (out / "gpu.md").write_text(report(res))
 
     smoke = a.smoke
-    deadline = time.perf_counter() + a.budget
+    budget = a.budget if a.budget is not None else (3600.0 if smoke else 540.0)
+    deadline = time.perf_counter() + budget
 
     def run(name, spec, limit):
         """A part within its own limit and what is left of the call's budget."""
         left = deadline - time.perf_counter()
         if left < 10:
-            return {"error": f"not run: the call's {a.budget:.0f} s budget was spent"}
+            return {"error": f"not run: the call's {budget:.0f} s budget was spent"}
         return _run_part(name, spec, min(limit, left))
 
     if a.blade:   # part 5 only, beside what an earlier call wrote
@@ -275,7 +304,7 @@ def main():
                     seconds=30.0), 130),
              (*tput(device="cpu", dp=0.0085, integrator="symplectic", warm=2, min_steps=3),
               50),
-             ("blade_part", {"out": str(out), "end_time": 0.02, "timeout": 120}, 130),
+             ("blade_part", {"out": str(out), "end_time": 0.02, "timeout": 110}, 170),
              (*tput(device="cuda", dp=0.0085, integrator="verlet"), 60),
              ("scenes_part", {"names": rest}, 60)])
     res["scenes"], res["throughput"] = {}, []

@@ -353,7 +353,7 @@ class FluidNode:
         p.record("fluid/lost", d["lost"])
         for k in ("rho_min", "rho_max", "v_max"):
             p.record(f"fluid/{k}", d[k] if d[k] is not None else np.nan)
-        p.record("fluid/extent_max", solver.fluid_positions().max(axis=0))
+        p.record("fluid/extent_max", solver.fluid_extent_max())
         if self.wavemaker:
             for k, v in solver.wavemaker_state().items():
                 p.record(f"fluid/wavemaker/{k}", v)

@@ -184,8 +184,10 @@ DEVICE_SPS_BYTES = 18 * 8                      # 144
 DEVICE_SHIFT_BYTES = 4 * 8                     # 32
 #: mdbc walls only, on the GPU: the ghost offsets [n, 3] float64, by particle id.
 DEVICE_MDBC_BYTES = 3 * 8                      # 24
-#: One cell on the GPU: counts, fill, cstart int64; and the cell-count scan's partial sums,
-#: int64, one per chunk of cells (at most cuda.SCAN_CHUNKS = 4096 chunks: 32 KiB).
+#: One cell on the GPU: counts, fill, cstart int64 (with the "removed" bin and the end: 32 B
+#: more in all); and the cell-count scan's partial sums, int64, one per chunk of cells (at
+#: most cuda.SCAN_CHUNKS = 4096 chunks: 32 KiB). Body particles also have their motion and
+#: force rows on the GPU, BODY_BYTES.
 DEVICE_CELL_BYTES = 3 * 8
 DEVICE_SCAN_CHUNKS = 4096
 #: The process itself: Python, NumPy, SciPy, Zenoh, h5py (140 MiB) and Numba's kernels
@@ -364,8 +366,9 @@ def estimate_particles(section: dict, body_lengths: dict | None = None,
 def estimate_device_memory(section: dict, counts: dict) -> float:
     """GPU bytes of the particle and cell arrays with fluid.device = "cuda", for the counts
     of estimate_particles (what FluidSolver.device_memory_bytes reports, less a few hundred
-    bytes of counters and body buffers); 0 on the CPU. mdbc walls are counted from the
-    boxes' boundary; an envelope made mdbc by its structure alone is not."""
+    bytes of counters and parameters); 0 on the CPU. mdbc walls are counted from the boxes'
+    boundary: an envelope made mdbc by its structure alone (24 B per particle of the whole
+    scene, for the ghost offsets) is not."""
     if section.get("device", "cpu") != "cuda":
         return 0.0
     sps = section["viscosity"]["model"] == "laminar_sps"
@@ -377,7 +380,8 @@ def estimate_device_memory(section: dict, counts: dict) -> float:
     cells = counts["cells"]
     m = cells + 1                                  # the cells and the "removed" bin
     chunks = math.ceil(m / math.ceil(m / DEVICE_SCAN_CHUNKS)) if m < 1e18 else DEVICE_SCAN_CHUNKS
-    return counts["total"] * per + cells * DEVICE_CELL_BYTES + chunks * 8
+    return counts["total"] * per + counts["bodies"] * BODY_BYTES + \
+        cells * DEVICE_CELL_BYTES + 32 + chunks * 8
 
 
 def estimate_memory(section: dict, counts: dict, implicit: bool = False) -> float:

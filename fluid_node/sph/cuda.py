@@ -720,8 +720,9 @@ def _points(px, py, pz):
 
 
 @lru_cache(maxsize=None)
-def _flux_kernel():
-    """The energy_flux probe: one thread per particle adds its share (scheme.energy_flux_row)."""
+def _sums_over_particles():
+    """Sums and extremes over the particles, one thread each: the energy_flux probe (each
+    adds its share, scheme.energy_flux_row) and the fluid's extent."""
     energy_flux_row = cuda.jit(device=True)(sc.energy_flux_row.py_func)
 
     @cuda.jit(cache=CACHE)
@@ -734,7 +735,15 @@ def _flux_kernel():
             cuda.atomic.add(out, 0, share)
             cuda.atomic.add(counted, 0, 1)
 
-    return energy_flux
+    @cuda.jit(cache=CACHE)
+    def extent(S, kind, n, out):
+        """out[k] = max over fluid of coordinate k (out starts at -inf)."""
+        i = cuda.grid(1)
+        if i < n and kind[i] == FLUID:
+            for k in range(3):
+                cuda.atomic.max(out, k, S[i, k])
+
+    return energy_flux, extent
 
 
 class CudaStep:
@@ -754,7 +763,7 @@ class CudaStep:
          self._set_body_motion, self._body_forces, self._damping,
          self._sps_update, self._shifting) = _step_kernels()
         self._interpolate, self._spread, self._wall_fit, self._mdbc = _points(px, py, pz)
-        self._energy_flux = _flux_kernel()
+        self._energy_flux, self._extent = _sums_over_particles()
         self.sps = features.visc == VISC_LAMINAR_SPS
         self.two_d = features.dim == 2
         self.smag, self.blin = float(par[P_SMAG]), float(par[P_BLIN])
@@ -908,6 +917,12 @@ class CudaStep:
                                                gx, gz, z_s, out, counted)
         return float(out.copy_to_host()[0]) if int(counted.copy_to_host()[0]) else math.nan
 
+    def fluid_extent(self, n):
+        """[3] the largest coordinates of the fluid (-inf with none); only these cross."""
+        out = cuda.to_device(np.full(3, -np.inf))
+        self._extent[_blocks(n), THREADS](self.S, self.kind, n, out)
+        return out.copy_to_host()
+
     def spread_point_forces(self, points, forces):
         """Adds the point forces to the accelerations; returns the points with no fluid."""
         pts = cuda.to_device(np.ascontiguousarray(points, float))
@@ -1031,8 +1046,9 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
                                 v_f8)),
         "mdbc": (mdbc, (i8, m_f8, v_f8, v_k, v_i8, m_f8, v_i8, v_i8, v_f8, v_f8, v_f8, v_f8, v_f8, b1,
                         i8)),
-        "energy_flux": (_flux_kernel(), (m_f8, v_k, i8, f8, f8, f8, f8, f8, f8, f8, v_f8,
-                                         v_i8)),
+        "energy_flux": (_sums_over_particles()[0], (m_f8, v_k, i8, f8, f8, f8, f8, f8, f8, f8,
+                                                    v_f8, v_i8)),
+        "extent": (_sums_over_particles()[1], (m_f8, v_k, i8, v_f8)),
     }
     # numba-cuda asks the current device for its compute capability when a kernel calls a
     # device function; with no GPU there is none, so the check answers for it

@@ -1365,6 +1365,18 @@ def energy_flux(S, kind, n, x0, reach, length, mass, gx, gz, z_s):
     return total if counted > 0 else np.nan
 
 
+@nb.njit(cache=True)
+def fluid_extent(S, kind, n, out):
+    """out[k] = the largest coordinate k of the fluid particles (-inf with none)."""
+    for k in range(3):
+        out[k] = -np.inf
+    for i in range(n):
+        if kind[i] == FLUID:
+            for k in range(3):
+                if S[i, k] > out[k]:
+                    out[k] = S[i, k]
+
+
 SLIP_WALL, SLIP_NO_SLIP, SLIP_FREE = 0, 1, 2
 
 

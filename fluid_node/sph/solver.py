@@ -714,6 +714,7 @@ class FluidSolver:
                 self._wall_pressure(np.zeros((1, 3)))
             if any(kind == "energy_flux" for _, kind, _ in self._probes):
                 self._energy_flux(0.0)
+            self.fluid_extent_max()
             if self._point_forces is not None:
                 sc.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)), self.S, self.kind,
                                        self._cstart, self._ng, self._lg, self.dmin, self.dmax,
@@ -747,6 +748,7 @@ class FluidSolver:
             g.wall_pressure(np.zeros((1, 3)))
         if any(kind == "energy_flux" for _, kind, _ in self._probes):
             g.energy_flux(0, 0.0, 1.0, 0.0, 1.0, 0.0, -9.81, 0.0)
+        g.fluid_extent(0)
 
     def _bin(self, with_s0: bool):
         # Verlet keeps t^{n-1} in S0 from step to step: it moves with its particles
@@ -964,6 +966,17 @@ class FluidSolver:
 
     def fluid_positions(self) -> np.ndarray:
         return self._pub([0, 1, 2])
+
+    def fluid_extent_max(self) -> np.ndarray:
+        """The largest coordinates of the fluid particles, public ((x, z) in 2-D); NaN with
+        no fluid. Computed where the particles are (no copy from the GPU)."""
+        if self._gpu is not None:
+            out = self._gpu.fluid_extent(self.n)
+        else:
+            out = np.empty(3)
+            sc.fluid_extent(self.S, self.kind, self.n, out)
+        out[~np.isfinite(out)] = np.nan
+        return out[[0, 2]] if self.dim == 2 else out
 
     def fluid_velocities(self) -> np.ndarray:
         return self._pub([3, 4, 5])

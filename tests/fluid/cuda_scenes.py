@@ -82,6 +82,9 @@ def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=Fal
         if probes and k < steps - 1:
             copies = len(downloads)
             pc, pg = cpu.sample_probes(), gpu.sample_probes()
+            # the fluid node records this beside the probes (fluid/extent_max)
+            pc["extent"] = cpu.fluid_positions().max(axis=0)
+            pg["extent"] = gpu.fluid_extent_max()
             # every probe is computed on the device: sampling copies no particle array back
             probes_read_host |= len(downloads) > copies
             gaps.setdefault("probes", 0.0)
@@ -93,7 +96,9 @@ def compare(sec, steps, bodies=None, body_pressure="full", move=None, probes=Fal
         same_order &= bool(len(ida) == len(idb) and (ida == idb).all())
         for f in ("position", "velocity", "density"):
             gaps[f] = max(gaps[f], _gap(a[f], b[f]))
-        if cpu.features.shift:   # the last interaction's grad C and div r, by particle id
+        # the last interaction's grad C and div r; the step's closing binning reordered the
+        # particles but not sh, on both paths alike: same_order makes the rows correspond
+        if cpu.features.shift:
             gaps.setdefault("shift_sums", 0.0)
             gaps["shift_sums"] = max(gaps["shift_sums"], _gap(
                 cpu.sh[:cpu.n][np.argsort(cpu.ids[:cpu.n])],
@@ -129,8 +134,10 @@ def _block(x0, x1, z0, z1, dp):
 
 
 def scene_periodic_box():
-    """2-D, periodic in x and z, laminar viscosity, Molteni diffusion, random motion."""
-    sec = box(2, "laminar", "molteni", n=10)
+    """2-D, periodic in x and z, laminar viscosity, Molteni diffusion, random motion; an
+    energy_flux section beside the periodic x face (its bell wraps across it)."""
+    sec = dict(box(2, "laminar", "molteni", n=10),
+               probes={"flux": {"kind": "energy_flux", "point": [0.003]}})
     rng = np.random.default_rng(3)
     v = rng.normal(0.0, 0.1, (100, 3)) + np.array([1.0, 0.0, 0.5])
     v[:, 1] = 0.0
@@ -144,7 +151,7 @@ def scene_periodic_box():
             tok["S"][:, 0] += 0.0047
             tok["S"][:, 2] += 0.0047
             s.restore_state(tok)
-    return compare(sec, 6, move=move)
+    return compare(sec, 6, move=move, probes=True)
 
 
 def scene_sps_box():
@@ -276,7 +283,7 @@ def scene_shifting():
 def scene_mdbc():
     """mDBC: free-slip tank walls and a moving mDBC body inside a collapsing column, its
     ghosts set with its motion (as the fluid node does for an envelope); then no-slip walls
-    and a wall_pressure probe."""
+    and a wall_pressure probe; then the walls' own velocity kept (slip "wall")."""
     dp = 0.02
     sec = dict(dimensions=2, dp=dp, boundary="mdbc", mdbc_slip="free_slip",
                boxes=[dict(min=[0.0, 0.0], max=[0.4, 0.3], layers=3, open=["z+"])],
@@ -295,6 +302,7 @@ def scene_mdbc():
     sec = dict(sec, mdbc_slip="no_slip",
                probes={"wall": {"kind": "wall_pressure", "point": [0.0, 0.05]}})
     out["no_slip"] = compare(sec, 3, probes=True)
+    out["wall"] = compare(dict(sec, mdbc_slip="wall"), 2)
     return out
 
 
@@ -302,11 +310,18 @@ def scene_device_memory():
     """Device bytes held by the CUDA step of two scenes (artificial viscosity, and laminar +
     SPS, whose stresses live on the device too), with their particle capacity and cells."""
     out = {}
-    for name, visc in (("artificial", "artificial"), ("sps", "laminar_sps")):
-        s = FluidSolver(dam_break_2d(res=48, threads=1, device="cuda",
-                                     viscosity=dict(model=visc)))
+    a, res = 0.25, 48
+    dp = a / res
+    X, Z = np.meshgrid(0.6 + dp * (np.arange(10) + 0.5), 0.02 + dp * (np.arange(10) + 0.5))
+    body = np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], axis=1)    # 100 particles
+    for name, extra, bodies in (
+            ("artificial", {}, None), ("sps", dict(viscosity=dict(model="laminar_sps")), None),
+            ("mdbc_shifting_body", dict(boundary="mdbc", shifting={}), {"b": body})):
+        sec = dam_break_2d(a=a, res=res, threads=1, device="cuda", **extra)
+        s = FluidSolver(sec, bodies=bodies) if bodies else FluidSolver(sec)
         out[name] = {"bytes": s.device_memory_bytes(), "capacity": len(s.S),
-                     "cells": int(s._ng.prod()), "host_bytes": s.memory_bytes()}
+                     "cells": int(s._ng.prod()), "host_bytes": s.memory_bytes(),
+                     "bodies": 0 if bodies is None else len(body), "section": extra}
     return out
 
 

@@ -71,10 +71,11 @@ def test_the_shifting_scene_shifts(scenes):
 
 @needs_numba_cuda
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["free_slip", "no_slip"])
+@pytest.mark.parametrize("variant", ["free_slip", "no_slip", "wall"])
 def test_cuda_mdbc_walls_and_bodies_match_the_cpu(scenes, variant):
     """mDBC on the device: free-slip walls with a moving mDBC body whose ghosts come with
-    its motion, and no-slip walls with a wall_pressure probe; the same tolerance."""
+    its motion, no-slip walls with a wall_pressure probe, walls keeping their own velocity;
+    the same tolerance."""
     res = scenes["mdbc"][variant]
     assert res["same_order"] and res["counts_equal"]
     assert not res["probes_read_host"]
@@ -94,16 +95,21 @@ def test_cuda_drops_lost_particles_and_stops_on_non_finite(scenes):
 @pytest.mark.slow
 def test_device_memory_is_what_cosim_check_counts(scenes):
     """CudaStep's device arrays against fluid_node.section.estimate_device_memory, which
-    `cosim check` reports for a cuda case, given the same capacity and cells: equal up to
-    the fixed few hundred bytes of counters, parameters and body buffers (bound 4 KiB). An array per particle
-    left out of the figures, even of 1 B, adds at least the capacity (over 5 KiB here)."""
+    `cosim check` reports for a cuda case, given the same capacity, cells and body
+    particles (artificial viscosity; laminar + SPS; mDBC walls with shifting and a body of
+    100 particles): equal up to the fixed few hundred bytes of counters and parameters
+    (bound 4 KiB). An array per particle left out of the figures, even of 1 B, adds at
+    least the capacity (over 5 KiB here)."""
     from fluid_node.section import DEVICE_SCAN_CHUNKS, estimate_device_memory
     assert DEVICE_SCAN_CHUNKS == gpu.SCAN_CHUNKS
-    for name, visc in (("artificial", "artificial"), ("sps", "laminar_sps")):
-        m = scenes["device_memory"][name]
+    mem = {k: v for k, v in scenes["device_memory"].items() if k != "seconds"}
+    assert set(mem) == {"artificial", "sps", "mdbc_shifting_body"}
+    for name, m in mem.items():
         assert m["capacity"] > 5 * 1024
-        counted = estimate_device_memory({"device": "cuda", "viscosity": {"model": visc}},
-                                         {"total": m["capacity"], "cells": m["cells"]})
+        sec = {"device": "cuda", "viscosity": {"model": "artificial"}, "boxes": [],
+               "shifting": None, **m["section"]}
+        counted = estimate_device_memory(sec, {"total": m["capacity"], "cells": m["cells"],
+                                               "bodies": m["bodies"]})
         assert 0 <= m["bytes"] - counted <= 4096, (name, m, counted)
 
 
