@@ -44,14 +44,48 @@ def highest_wave(length_over_depth: float) -> float:
         1.0 + 0.078834 * x + 0.0317567 * x * x + 0.0093407 * x ** 3)
 
 
-@nb.njit(cache=True, parallel=True)
-def _series(kx, z, kd, b, ubar):
-    """psi, U, W of the moving frame at phases kx and heights z (scaled by d, sqrt(g d)).
+@nb.njit(cache=True)
+def series_at(kx, z, kd, b, den, ubar):
+    """psi, U, W of the moving frame at one phase kx and height z (scaled by d, sqrt(g d));
+    den[j] = 1 + e^(-2 (j+1) kd) (series_denominators). One point, so that the CPU loop
+    (_series) and the CUDA relaxation kernel evaluate the same code.
 
-    Compiled, and the harmonics by recurrences rather than a transcendental call per term:
-    the relaxation zone evaluates this for thousands of particles every step.
+    The harmonics by recurrences rather than a transcendental call per term: the relaxation
+    zone evaluates this for thousands of particles every step.
     sinh(j kd z) / cosh(j kd) = (p^j - q^j) / (1 + e^(-2 j kd)), p = e^(kd (z - 1)),
     q = e^(-kd (z + 1)): finite at any j; cos and sin of j kx by the angle-sum recurrence."""
+    p1 = math.exp(kd * (z - 1.0))
+    q1 = math.exp(-kd * (z + 1.0))
+    c1 = math.cos(kx)
+    s1 = math.sin(kx)
+    p = p1
+    q = q1
+    c = c1
+    s = s1
+    sp = 0.0
+    su = 0.0
+    sw = 0.0
+    for j in range(b.shape[0]):
+        sh = (p - q) / den[j]
+        chh = (p + q) / den[j]
+        jb = (j + 1) * kd * b[j]
+        sp += b[j] * sh * c
+        su += jb * chh * c
+        sw += jb * sh * s
+        p *= p1
+        q *= q1
+        c, s = c * c1 - s * s1, s * c1 + c * s1
+    return -ubar * z + sp, -ubar + su, sw
+
+
+def series_denominators(kd: float, terms: int) -> np.ndarray:
+    """1 + e^(-2 j kd), j = 1..terms (series_at's den)."""
+    return 1.0 + np.exp(-2.0 * np.arange(1, terms + 1) * kd)
+
+
+@nb.njit(cache=True, parallel=True)
+def _series(kx, z, kd, b, ubar):
+    """psi, U, W of the moving frame at phases kx and heights z (series_at at each)."""
     n = kx.shape[0]
     m = b.shape[0]
     psi = np.empty(n)
@@ -61,43 +95,30 @@ def _series(kx, z, kd, b, ubar):
     for j in range(m):
         den[j] = 1.0 + math.exp(-2.0 * (j + 1) * kd)
     for i in nb.prange(n):
-        p1 = math.exp(kd * (z[i] - 1.0))
-        q1 = math.exp(-kd * (z[i] + 1.0))
-        c1 = math.cos(kx[i])
-        s1 = math.sin(kx[i])
-        p, q, c, s = p1, q1, c1, s1
-        sp = 0.0
-        su = 0.0
-        sw = 0.0
-        for j in range(m):
-            sh = (p - q) / den[j]
-            chh = (p + q) / den[j]
-            jb = (j + 1) * kd * b[j]
-            sp += b[j] * sh * c
-            su += jb * chh * c
-            sw += jb * sh * s
-            p *= p1
-            q *= q1
-            c, s = c * c1 - s * s1, s * c1 + c * s1
-        psi[i] = -ubar * z[i] + sp
-        u[i] = -ubar + su
-        w[i] = sw
+        psi[i], u[i], w[i] = series_at(kx[i], z[i], kd, b, den, ubar)
     return psi, u, w
+
+
+@nb.njit(cache=True)
+def cosine_at(kx, e):
+    """sum_j e_j cos(j kx), j = 0..len(e)-1, by the angle-sum recurrence (one point)."""
+    c1 = math.cos(kx)
+    s1 = math.sin(kx)
+    c = c1
+    s = s1
+    acc = e[0]
+    for j in range(1, e.shape[0]):
+        acc += e[j] * c
+        c, s = c * c1 - s * s1, s * c1 + c * s1
+    return acc
 
 
 @nb.njit(cache=True, parallel=True)
 def _cosine_sum(kx, e):
-    """sum_j e_j cos(j kx), j = 0..len(e)-1, by the angle-sum recurrence."""
+    """sum_j e_j cos(j kx), j = 0..len(e)-1, at each phase (cosine_at)."""
     out = np.empty(kx.shape[0])
     for i in nb.prange(kx.shape[0]):
-        c1 = math.cos(kx[i])
-        s1 = math.sin(kx[i])
-        c, s = c1, s1
-        acc = e[0]
-        for j in range(1, e.shape[0]):
-            acc += e[j] * c
-            c, s = c * c1 - s * s1, s * c1 + c * s1
-        out[i] = acc
+        out[i] = cosine_at(kx[i], e)
     return out
 
 
@@ -277,6 +298,20 @@ class StreamFunctionWave:
         return float(max(kin, dyn))
 
     # ------------------------------------------------------------------ the wave field
+    def series(self) -> dict:
+        """What evaluating the wave at a point needs, for compiled callers (the relaxation
+        zone's kernels): the surface's cosine coefficients e (cosine_at, scaled by d), the
+        stream function's b, den (series_at), kd, ubar, and k [1/m], crest_x [m], celerity
+        [m/s], depth [m], sqrt(g d) [m/s]: at (x, z above the bed, t) the phase is
+        k (x - crest_x - celerity t), the surface d cosine_at(phase, e), the velocity
+        (U sqrt(g d) + celerity, W sqrt(g d)) from series_at(phase, z / d, ...)."""
+        return {"e": np.ascontiguousarray(self._e, float),
+                "b": np.ascontiguousarray(self._b, float),
+                "den": series_denominators(self._kd, len(self._b)), "kd": float(self._kd),
+                "ubar": float(self._ubar), "k": float(self.k), "crest_x": float(self.crest_x),
+                "celerity": float(self.celerity), "depth": float(self.depth),
+                "sqrt_gd": math.sqrt(self.g * self.depth)}
+
     def _phase(self, x, t):
         return self.k * (np.asarray(x, float) - self.crest_x - self.celerity * t)
 

@@ -3,7 +3,8 @@
 Owns the device copies of the particle arrays and the kernels that advance them: cell
 binning (a stable counting sort), the pair interaction, mDBC walls, the symplectic and
 Verlet integrators, particle shifting, the time-step inputs, moving boundary particles and
-their force sums, the damping zones, point forces and every probe. The solver (solver.py)
+their force sums, the damping zones, the wave cell's relaxation zone, point forces and every
+probe. The solver (solver.py)
 keeps its host arrays as a mirror, refreshed only when something on the host reads them
 (snapshots, checkpoints, diagnostics); what crosses each step is what the coupling needs
 (body motion in, body forces out), a few counters and the probes' values.
@@ -30,6 +31,7 @@ import numpy as np
 
 from . import physics as ph
 from . import scheme as sc
+from . import wave_cell as wc
 from .scheme import (BODY, DDT_FOURTAKAS, DDT_MOLTENI, FLUID, P_ALPHA_H_CS, P_B, P_BFAC,
                      P_BLIN, P_CGRAD, P_ETA2, P_FOUR_H2, P_FOUR_NU, P_GX, P_GY, P_GZ,
                      P_HCONST, P_HYD, P_INV_H, P_KH_CS, P_MASS, P_RHO0, P_SMAG, P_WALPHA,
@@ -746,14 +748,51 @@ def _sums_over_particles():
     return energy_flux, extent
 
 
+@lru_cache(maxsize=None)
+def _relax_kernel():
+    """The wave cell's relaxation zone: one thread per particle (wave_cell.relax_weight and
+    relax_apply, the stream-function series evaluated on the device)."""
+    dev = cuda.jit(device=True)
+    relax_weight, relax_apply = dev(wc.relax_weight.py_func), dev(wc.relax_apply.py_func)
+    MAXT = wc.RELAX_MAX_TERMS
+    MAXE = MAXT + 1          # (a local array's size must be a constant, not an expression)
+
+    @cuda.jit(cache=CACHE)
+    def relax(S, kind, n, x0, half, rate_dt, length, t, e, b, den, kd, ubar, k, crest_x,
+              celerity, depth, sqrt_gd):
+        i = cuda.grid(1)
+        if i >= n:
+            return
+        w = relax_weight(S, kind, i, x0, half, rate_dt, length)
+        if w > 0.0:
+            # the series' coefficients in the thread's own arrays: relax_apply calls
+            # stream_function's compiled functions, which the simulator (running this as
+            # Python) can only hand host arrays
+            el = cuda.local.array(MAXE, np.float64)
+            bl = cuda.local.array(MAXT, np.float64)
+            dl = cuda.local.array(MAXT, np.float64)
+            ne = e.shape[0]
+            nt = b.shape[0]
+            for j in range(ne):
+                el[j] = e[j]
+            for j in range(nt):
+                bl[j] = b[j]
+                dl[j] = den[j]
+            relax_apply(S, i, w, t, el[:ne], bl[:nt], dl[:nt], kd, ubar, k, crest_x,
+                        celerity, depth, sqrt_gd)
+
+    return relax
+
+
 class CudaStep:
     """Device arrays of one solver and the calls of its step, each the GPU twin of a CPU
     kernel in scheme.py (same arguments where it makes sense, same results)."""
 
     def __init__(self, features, n, ncells, par, dmin, dmax, icell, ng, lg, periodic,
-                 n_bodies, damping_zones, ghosts=None, slip=0):
+                 n_bodies, damping_zones, ghosts=None, slip=0, wave=None):
         """ghosts: the mDBC ghost offsets by particle id [n, 3] (FluidSolver._gnor), or None
-        without mDBC walls; slip: scheme.SLIP_* for the fixed mDBC walls."""
+        without mDBC walls; slip: scheme.SLIP_* for the fixed mDBC walls; wave: the
+        relaxation zone's StreamFunctionWave.series(), or None without one."""
         px, py, pz = (bool(p) for p in periodic)
         self.features = features
         self._interact = _interaction(features.dim, features.visc, features.ddt, px, py, pz,
@@ -812,6 +851,15 @@ class CudaStep:
         self.zones = None if damping_zones is None else todev(np.asarray(damping_zones, float))
         self.gnor = None if ghosts is None else todev(np.ascontiguousarray(ghosts, float))
         self.slip = int(slip)
+        self.wave = None
+        if wave is not None:
+            if len(wave["b"]) > wc.RELAX_MAX_TERMS:
+                raise ValueError(f"{len(wave['b'])} Fourier terms: the relaxation kernel holds "
+                                 f"{wc.RELAX_MAX_TERMS}")
+            self._relax = _relax_kernel()
+            self.wave = [todev(wave[key]) for key in ("e", "b", "den")] + [
+                float(wave[key]) for key in ("kd", "ubar", "k", "crest_x", "celerity", "depth",
+                                              "sqrt_gd")]
 
     # -------------------------------------------------------------- host <-> device
     def upload(self, S, S0, kind, ids, n, tau=None):
@@ -986,6 +1034,11 @@ class CudaStep:
     def damping(self, n, dt):
         self._damping[_blocks(n), THREADS](self.S, self.kind, n, dt, self.zones)
 
+    def relax(self, n, x0, half, rate_dt, length, t):
+        """The wave cell's relaxation zone towards the wave at time t."""
+        self._relax[_blocks(n), THREADS](self.S, self.kind, n, x0, half, rate_dt, length, t,
+                                         *self.wave)
+
     def shifting(self, n, coef_h_dt, tfs, dim, max_step):
         self._shifting[_blocks(n), THREADS](self.S, self.kind, self.sh, n, coef_h_dt, tfs, dim,
                                             max_step)
@@ -1049,6 +1102,8 @@ def compile_ptx(features, periodic, cc=(9, 0)) -> dict:
         "energy_flux": (_sums_over_particles()[0], (m_f8, v_k, i8, f8, f8, f8, f8, f8, f8, f8,
                                                     v_f8, v_i8)),
         "extent": (_sums_over_particles()[1], (m_f8, v_k, i8, v_f8)),
+        "relax": (_relax_kernel(), (m_f8, v_k, i8, f8, f8, f8, f8, f8, v_f8, v_f8, v_f8, f8, f8,
+                                    f8, f8, f8, f8, f8)),
     }
     # numba-cuda asks the current device for its compute capability when a kernel calls a
     # device function; with no GPU there is none, so the check answers for it

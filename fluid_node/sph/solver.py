@@ -12,7 +12,7 @@ import time as _time
 import numba as nb
 import numpy as np
 
-from . import physics, scheme as sc
+from . import physics, scheme as sc, wave_cell
 from .geometry import boundary_density, build, ghost_offsets, to3
 from protocol.schema import CaseError
 
@@ -279,14 +279,11 @@ class FluidSolver:
         why = gpu.available()
         if why is not None:
             raise CaseError(f"{origin}: fluid.device = 'cuda': {why}")
-        if self._relax is not None:   # the stream-function wave is evaluated on the host
-            raise CaseError(f"{origin}: fluid.device = 'cuda' does not support "
-                            "wave_cell.relax_length > 0 yet: use device = 'cpu' for this case "
-                            "(docs/fluid.md, GPU)")
         return gpu.CudaStep(self.features, len(self.S), int(self._ng.prod()), self._par,
                             self.dmin, self.dmax, self._icell, self._ng, self._lg, self._per,
                             len(self._body_pos), self._damping,
-                            ghosts=self._gnor if self.mdbc else None, slip=self._slip)
+                            ghosts=self._gnor if self.mdbc else None, slip=self._slip,
+                            wave=self._wave_series if self._relax is not None else None)
 
     def _sync_host(self):
         """Bring the host arrays up to the device's state (CUDA path; a no-op on the CPU)."""
@@ -613,28 +610,23 @@ class FluidSolver:
             raise CaseError(f"{origin}: fluid.wave_cell.relax_length: {c['relax_length']:g} m "
                             f"is longer than the cell ({length:g} m)")
         self._relax = (c["relax_x"], 0.5 * c["relax_length"], c["relax_rate"], length)
+        self._wave_series = self.wave.series()
 
     def _relax_to_wave(self, dt, t):
         """Fluid velocities in the zone move towards the theory's at time t by the fraction
         1 - exp(-rate dt f), f = cos^2 of the distance from the centre over the zone (1 at
         the centre, 0 at its ends: no jump where the zone starts). Heights above the
         theory's surface take its value at the surface (the series is continued no
-        further). After the corrector and the damping, as DualSPHysics' relaxation zones."""
+        further). After the corrector and the damping, as DualSPHysics' relaxation zones.
+        wave_cell.relax_weight / relax_apply, on the CPU or the GPU."""
         x0, half, rate, length = self._relax
-        n = self.n
-        S = self.S
-        d = np.mod(S[:n, 0] - x0 + 0.5 * length, length) - 0.5 * length
-        idx = np.nonzero((self.kind[:n] == sc.FLUID) & (np.abs(d) < half))[0]
-        if not len(idx):
+        if self._gpu is not None:
+            self._gpu.relax(self.n, x0, half, rate * dt, length, t)
             return
-        f = np.cos(0.5 * math.pi * d[idx] / half) ** 2
-        w = 1.0 - np.exp(-rate * dt * f)
-        x, z = S[idx, 0], S[idx, 2]
-        z = np.minimum(z, self.wave.elevation(x, t))
-        u, v = self.wave.velocity(x, z, t)
-        S[idx, 3] += w * (u - S[idx, 3])
-        S[idx, 4] -= w * S[idx, 4]
-        S[idx, 5] += w * (v - S[idx, 5])
+        w = self._wave_series
+        wave_cell.relax(self.S, self.kind, self.n, x0, half, rate * dt, length, t, w["e"],
+                        w["b"], w["den"], w["kd"], w["ubar"], w["k"], w["crest_x"],
+                        w["celerity"], w["depth"], w["sqrt_gd"])
 
     # ------------------------------------------------------------------ damping
     def _setup_damping(self, s):
@@ -715,6 +707,8 @@ class FluidSolver:
             if any(kind == "energy_flux" for _, kind, _ in self._probes):
                 self._energy_flux(0.0)
             self.fluid_extent_max()
+            if self._relax is not None:
+                self._relax_to_wave(0.0, 0.0)
             if self._point_forces is not None:
                 sc.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)), self.S, self.kind,
                                        self._cstart, self._ng, self._lg, self.dmin, self.dmax,
@@ -739,6 +733,8 @@ class FluidSolver:
             g.damping(0, 0.0)
         if self._shift is not None:
             g.shifting(0, 0.0, 1.5, 2.0, 0.0)
+        if self._relax is not None:
+            self._relax_to_wave(0.0, 0.0)
         if self._point_forces is not None:
             g.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)))
         g.interpolate(np.zeros((1, 3)))

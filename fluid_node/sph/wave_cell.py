@@ -1,7 +1,8 @@
 """The periodic wave cell (`[fluid.wave_cell]`): its layout, and the particles of a steady
 stream-function wave that fill it at t = 0.
 
-Owns the geometry of the cell only; the wave itself is fluid_node.stream_function's. The cell
+Owns the geometry of the cell and its relaxation zone's per-particle update (written once
+for the CPU loop and the CUDA kernel); the wave itself is fluid_node.stream_function's. The cell
 spans x in [0, wavelengths * L] (and y in [0, width] in 3-D), periodic on those axes, over a
 flat bed whose face lies at z = 0. Fluid particles sit on the dp lattice wherever their
 centre lies below the solved surface, with the theory's velocity, and the density that the
@@ -13,11 +14,14 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 
+from fluid_node.stream_function import cosine_at, series_at
 from protocol.schema import CaseError
 
 from .physics import tait_density
+from .scheme import FLUID
 
 #: The cell's length (and width) may differ from a whole number of dp by this fraction: the
 #: lattice is then stretched (or squeezed) to fit, and each particle, carrying dp^d of
@@ -122,3 +126,49 @@ def _extrude(x, z, ys):
     out[:, 0], out[:, 2] = np.tile(x, len(ys)), np.tile(z, len(ys))
     out[:, 1] = np.repeat(ys, len(x))
     return out
+
+
+# ---------------------------------------------------------------- the relaxation zone
+#: the most Fourier terms the CUDA relaxation kernel holds per thread (its local copies of
+#: the series): the most fluid.wave_cell.terms accepts
+RELAX_MAX_TERMS = 64
+
+
+@nb.njit(cache=True)
+def relax_weight(S, kind, i, x0, half, rate_dt, length):
+    """The fraction 1 - exp(-rate dt f) by which fluid particle i moves towards the wave
+    (f = cos^2 of its distance from the zone's centre x0 over the half length, periodic
+    over the cell's length); 0 outside the zone or for boundary particles."""
+    if kind[i] != FLUID:
+        return 0.0
+    d = (S[i, 0] - x0 + 0.5 * length) % length - 0.5 * length
+    if not abs(d) < half:
+        return 0.0
+    c = math.cos(0.5 * math.pi * d / half)
+    return 1.0 - math.exp(-rate_dt * c * c)
+
+
+@nb.njit(cache=True)
+def relax_apply(S, i, w, t, e, b, den, kd, ubar, k, crest_x, celerity, depth, sqrt_gd):
+    """Move particle i's velocity by the fraction w towards the wave's at time t (heights
+    above the wave's surface take its value at the surface; StreamFunctionWave.series has
+    the coefficients)."""
+    x = S[i, 0]
+    kx = k * (x - crest_x - celerity * t)
+    z = min(S[i, 2], depth * cosine_at(kx, e))
+    _, u, v = series_at(kx, z / depth, kd, b, den, ubar)
+    u = u * sqrt_gd + celerity
+    v = v * sqrt_gd
+    S[i, 3] += w * (u - S[i, 3])
+    S[i, 4] -= w * S[i, 4]
+    S[i, 5] += w * (v - S[i, 5])
+
+
+@nb.njit(cache=True)
+def relax(S, kind, n, x0, half, rate_dt, length, t, e, b, den, kd, ubar, k, crest_x,
+          celerity, depth, sqrt_gd):
+    """The relaxation zone over the particles (relax_weight, then relax_apply)."""
+    for i in range(n):
+        w = relax_weight(S, kind, i, x0, half, rate_dt, length)
+        if w > 0.0:
+            relax_apply(S, i, w, t, e, b, den, kd, ubar, k, crest_x, celerity, depth, sqrt_gd)

@@ -280,6 +280,25 @@ def scene_shifting():
     return out
 
 
+def scene_relaxation():
+    """The periodic wave cell with its relaxation zone (the stream-function wave evaluated on
+    the device); and how far the zone moved the velocities on the CPU against the same
+    steps without it, over the largest speed, so the comparison is seen to cover it."""
+    from tests.fluid.test_wave_cell import WAVE, section
+    sec = section(n=30, relax_length=0.75 * WAVE.wavelength, relax_x=0.0)
+    out = compare(sec, 4)
+    on = FluidSolver(dict(sec, threads=1))
+    off = FluidSolver(dict(sec, threads=1, wave_cell=dict(sec["wave_cell"], relax_length=0.0)))
+    for _ in range(4):
+        dt = on.stable_dt()
+        off.stable_dt()
+        on.step(dt)
+        off.step(dt)
+    a, b = _by_id(on)[0]["velocity"], _by_id(off)[0]["velocity"]
+    out["relax_change"] = float(np.abs(a - b).max() / np.abs(b).max())
+    return out
+
+
 def scene_mdbc():
     """mDBC: free-slip tank walls and a moving mDBC body inside a collapsing column, its
     ghosts set with its motion (as the fluid node does for an envelope); then no-slip walls
@@ -329,7 +348,7 @@ SCENES = {"periodic_box": scene_periodic_box, "sps_box": scene_sps_box,
           "point_forces": scene_point_forces, "dam_break_2d": scene_dam_break_2d,
           "flume_verlet": scene_flume_verlet, "body_dynamic": scene_body_dynamic,
           "dam_break_3d": scene_dam_break_3d, "loss_and_nonfinite": scene_loss_and_nonfinite,
-          "shifting": scene_shifting, "mdbc": scene_mdbc, "device_memory": scene_device_memory}
+          "shifting": scene_shifting, "relaxation": scene_relaxation, "mdbc": scene_mdbc, "device_memory": scene_device_memory}
 
 
 def main(names):

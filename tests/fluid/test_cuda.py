@@ -43,7 +43,7 @@ def scenes():
 
 
 SIDE_BY_SIDE = ["periodic_box", "sps_box", "point_forces", "dam_break_2d", "flume_verlet",
-                "body_dynamic", "dam_break_3d", "shifting"]
+                "body_dynamic", "dam_break_3d", "shifting", "relaxation"]
 
 
 @needs_numba_cuda
@@ -160,7 +160,7 @@ print(json.dumps(out))
     for s in sizes:
         assert set(s) >= {"interact", "cells", "reorder", "corrector", "verlet", "damping",
                           "sps_update", "interpolate", "spread", "wall_fit", "mdbc",
-                          "energy_flux", "shifting"}
+                          "energy_flux", "shifting", "extent", "relax"}
         assert all(v > 1000 for v in s.values())
 
 
@@ -178,29 +178,10 @@ def test_cuda_without_a_gpu_or_the_simulator_names_the_way_out():
         FluidSolver(dam_break_2d(res=4, device="cuda"))
 
 
-def test_unsupported_features_are_refused_by_name():
-    """Features without CUDA kernels yet: refused before anything is allocated on a GPU,
-    each named (run under the simulator so that the check is reached without a GPU)."""
-    code = r"""
-from fluid_node.sph import FluidSolver
-from protocol.schema import CaseError
-from tests.fluid.cases import dam_break_2d
-from tests.fluid.test_wave_cell import WAVE, section
-relaxed = section(n=60, relax_length=0.75 * WAVE.wavelength, relax_x=0.0)
-for sec in (relaxed,):
-    try:
-        FluidSolver(dict(sec, device="cuda"))
-        print("accepted", sec)
-    except CaseError as e:
-        print("refused:", e)
-"""
-    if gpu.cuda is None:
-        pytest.skip("numba-cuda is not installed")
-    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
-                       text=True)
-    assert r.returncode == 0, r.stderr[-3000:]
-    lines = r.stdout.strip().splitlines()
-    assert len(lines) == 1 and all(ln.startswith("refused: ") for ln in lines), lines
-    for ln, what in zip(lines, ("relax_length",)):
-        assert "fluid.device = 'cuda' does not support" in ln and what in ln, ln
+@needs_numba_cuda
+@pytest.mark.slow
+def test_the_relaxation_scene_relaxes(scenes):
+    """The relaxation scene's comparison covers a zone that acts: over its 4 steps the zone
+    moved the velocities by at least 1e-5 of the largest speed against the same steps
+    without it (the comparison's gaps are 1e-11 of it)."""
+    assert scenes["relaxation"]["relax_change"] > 1e-5, scenes["relaxation"]
