@@ -551,8 +551,9 @@ def _points(px, py, pz):
     the same order)."""
     wendland_t3, wendland_w, wrap_cell = (_device_terms()[k] for k in (0, 8, 9))
     dev = cuda.jit(device=True)
-    fit_clear, fit_add, fit_finish, mdbc_row = (
-        dev(f.py_func) for f in (sc.fit_clear, sc.fit_add, sc.fit_finish, sc.mdbc_row))
+    fit_clear, fit_add, fit_finish, mdbc_row, ghost_of = (
+        dev(f.py_func) for f in (sc.fit_clear, sc.fit_add, sc.fit_finish, sc.mdbc_row,
+                                 sc.ghost_of))
     PER = (bool(px), bool(py), bool(pz))
     PX, PY, PZ = PER
     FIT_NONE = sc.FIT_NONE
@@ -699,15 +700,10 @@ def _points(px, py, pz):
         k = cuda.grid(1)
         if k >= n:
             return
+        has, gx, gy, gz = ghost_of(kind, ids, gnor, k)
+        if not has:
+            return
         kk = kind[k]
-        if kk == FLUID:
-            return
-        pid = ids[k]
-        gx = gnor[pid, 0]
-        gy = gnor[pid, 1]
-        gz = gnor[pid, 2]
-        if gx == 0.0 and gy == 0.0 and gz == 0.0:
-            return
         M = cuda.local.array((6, 4), np.float64)
         rhs = cuda.local.array(4, np.float64)
         res = cuda.local.array(8, np.float64)

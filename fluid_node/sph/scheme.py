@@ -1381,6 +1381,19 @@ SLIP_WALL, SLIP_NO_SLIP, SLIP_FREE = 0, 1, 2
 
 
 @nb.njit(cache=True)
+def ghost_of(kind, ids, gnor, k):
+    """(whether particle k is an mDBC particle, its ghost offset gx, gy, gz): boundary
+    particles with a non-zero offset (zero = plain DBC), by particle id."""
+    if kind[k] == FLUID:
+        return False, 0.0, 0.0, 0.0
+    pid = ids[k]
+    gx = gnor[pid, 0]
+    gy = gnor[pid, 1]
+    gz = gnor[pid, 2]
+    return not (gx == 0.0 and gy == 0.0 and gz == 0.0), gx, gy, gz
+
+
+@nb.njit(cache=True)
 def mdbc_row(S, k, kk, how, res, gx, gy, gz, rho0, b_tait, slip):
     """Boundary particle k (kind kk) from the fit at its ghost (ghost_fit's return `how` and
     its res; g = (gx, gy, gz) the offset to the ghost): its density, pressure and, on fixed
@@ -1442,15 +1455,10 @@ def mdbc_kernel(parallel: bool):
             res = np.empty(8)
             g = np.empty(3)
             for k in range(th * n // nt, (th + 1) * n // nt):
+                has, gx, gy, gz = ghost_of(kind, ids, gnor, k)
+                if not has:
+                    continue
                 kk = kind[k]
-                if kk == FLUID:
-                    continue
-                pid = ids[k]
-                gx = gnor[pid, 0]
-                gy = gnor[pid, 1]
-                gz = gnor[pid, 2]
-                if gx == 0.0 and gy == 0.0 and gz == 0.0:
-                    continue
                 g[0] = S[k, 0] + gx
                 g[1] = S[k, 1] + gy
                 g[2] = S[k, 2] + gz

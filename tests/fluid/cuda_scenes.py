@@ -262,21 +262,27 @@ def scene_loss_and_nonfinite():
     return out
 
 
+def _without(sec, off, steps, field):
+    """Step the section and its variant `off` (a feature turned off) side by side on the CPU
+    with the first one's dt; the largest difference of `field` by particle id, and the
+    variant's largest magnitude of it."""
+    on, off = FluidSolver(dict(sec, threads=1)), FluidSolver(dict(off, threads=1))
+    for _ in range(steps):
+        dt = on.stable_dt()
+        off.stable_dt()
+        on.step(dt)
+        off.step(dt)
+    a, b = _by_id(on)[0][field], _by_id(off)[0][field]
+    return float(np.abs(a - b).max()), float(np.abs(b).max())
+
+
 def scene_shifting():
     """Particle shifting (with its free-surface treatment) on a collapsing column; and how
     far shifting moved the particles on the CPU (the same steps without it), in dp, so that
     the comparison is seen to cover a shift that happened."""
     sec = dam_break_2d(res=6, shifting={})
     out = compare(sec, 5)
-    on, off = (FluidSolver(dict(sec, threads=1)),
-               FluidSolver(dict(sec, threads=1, shifting=None)))
-    for _ in range(5):
-        dt = on.stable_dt()
-        off.stable_dt()
-        on.step(dt)
-        off.step(dt)
-    a, b = _by_id(on)[0]["position"], _by_id(off)[0]["position"]
-    out["shift_dp"] = float(np.abs(a - b).max() / sec["dp"])
+    out["shift_dp"] = _without(sec, dict(sec, shifting=None), 5, "position")[0] / sec["dp"]
     return out
 
 
@@ -287,15 +293,9 @@ def scene_relaxation():
     from tests.fluid.test_wave_cell import WAVE, section
     sec = section(n=30, relax_length=0.75 * WAVE.wavelength, relax_x=0.0)
     out = compare(sec, 4)
-    on = FluidSolver(dict(sec, threads=1))
-    off = FluidSolver(dict(sec, threads=1, wave_cell=dict(sec["wave_cell"], relax_length=0.0)))
-    for _ in range(4):
-        dt = on.stable_dt()
-        off.stable_dt()
-        on.step(dt)
-        off.step(dt)
-    a, b = _by_id(on)[0]["velocity"], _by_id(off)[0]["velocity"]
-    out["relax_change"] = float(np.abs(a - b).max() / np.abs(b).max())
+    change, speed = _without(sec, dict(sec, wave_cell=dict(sec["wave_cell"], relax_length=0.0)),
+                             4, "velocity")
+    out["relax_change"] = change / speed
     return out
 
 
