@@ -853,9 +853,8 @@ class CudaStep:
                 raise ValueError(f"{len(wave['b'])} Fourier terms: the relaxation kernel holds "
                                  f"{wc.RELAX_MAX_TERMS}")
             self._relax = _relax_kernel()
-            self.wave = [todev(wave[key]) for key in ("e", "b", "den")] + [
-                float(wave[key]) for key in ("kd", "ubar", "k", "crest_x", "celerity", "depth",
-                                              "sqrt_gd")]
+            self.wave = [todev(wave[key]) if isinstance(wave[key], np.ndarray)
+                         else float(wave[key]) for key in wc.SERIES_ARGS]
 
     # -------------------------------------------------------------- host <-> device
     def upload(self, S, S0, kind, ids, n, tau=None):

@@ -792,6 +792,20 @@ ROW_FLUID, ROW_BAD, ROW_BOUND = 0, 1, 2   # finite fluid, any non-finite, finite
 
 
 @nb.njit(cache=True, inline="always")
+def row_code(fluid, rho, v2, xsum):
+    """A particle's row code after its update (scalars, so the CUDA rows call it too)."""
+    if not (math.isfinite(v2) and math.isfinite(rho) and math.isfinite(xsum)):
+        return ROW_BAD
+    return ROW_FLUID if fluid else ROW_BOUND
+
+
+@nb.njit(cache=True, inline="always")
+def dbc_density(rho, rho0):
+    """DBC: a boundary particle's density may not fall below rho0 (it would attract fluid)."""
+    return rho if rho > rho0 else rho0
+
+
+@nb.njit(cache=True, inline="always")
 def predict_row(S, S0, A, kind, i, dt, rho0):
     """Half step with the forces at t^n: r, v, rho to t^{n+1/2}; keeps t^n in S0."""
     h = 0.5 * dt
@@ -804,8 +818,7 @@ def predict_row(S, S0, A, kind, i, dt, rho0):
             S[i, 3 + k] += h * A[i, k]
         S[i, 6] = rho
     else:
-        # DBC: boundary density may not fall below rho0 (it would attract fluid)
-        S[i, 6] = rho if rho > rho0 else rho0
+        S[i, 6] = dbc_density(rho, rho0)
         if kind[i] == BODY:   # prescribed velocity, held over the step
             for k in range(3):
                 S[i, k] += h * S[i, 3 + k]
@@ -825,15 +838,12 @@ def correct_row(S, S0, A, kind, i, dt, rho0):
             S[i, 3 + k] = v1
             v2 += v1 * v1
         S[i, 6] = rho
-        ok = math.isfinite(v2) and math.isfinite(rho) and \
-            math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])
-        return (ROW_FLUID if ok else ROW_BAD), rho, v2
-    code = ROW_BOUND if math.isfinite(rho) else ROW_BAD
-    S[i, 6] = rho if rho > rho0 else rho0
+        return row_code(True, rho, v2, S[i, 0] + S[i, 1] + S[i, 2]), rho, v2
+    S[i, 6] = dbc_density(rho, rho0)
     if kind[i] == BODY:
         for k in range(3):
             S[i, k] = S0[i, k] + dt * S0[i, 3 + k]
-    return code, rho, 0.0
+    return row_code(False, rho, 0.0, 0.0), rho, 0.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -859,18 +869,14 @@ def verlet_row(S, S0, A, kind, i, dt, rho0, corrective):
             S[i, 3 + k] = v1
             v2 += v1 * v1
         S[i, 6] = rho
-        ok = math.isfinite(v2) and math.isfinite(rho) and \
-            math.isfinite(S[i, 0] + S[i, 1] + S[i, 2])
-        return (ROW_FLUID if ok else ROW_BAD), rho, v2
-    code = ROW_BOUND if math.isfinite(rho) else ROW_BAD
-    # DBC: boundary density may not fall below rho0 (it would attract fluid)
-    S[i, 6] = rho if rho > rho0 else rho0
+        return row_code(True, rho, v2, S[i, 0] + S[i, 1] + S[i, 2]), rho, v2
+    S[i, 6] = dbc_density(rho, rho0)
     for k in range(3):
         S0[i, 3 + k] = S[i, 3 + k]
     if kind[i] == BODY:   # prescribed velocity, held over the step
         for k in range(3):
             S[i, k] += dt * S[i, 3 + k]
-    return code, rho, 0.0
+    return row_code(False, rho, 0.0, 0.0), rho, 0.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -909,6 +915,17 @@ def body_force_row(A, ids, k, id0, m, out):
         out[j, c] = m * A[k, c]
 
 
+@nb.njit(cache=True, inline="always")
+def fold_row(code, rho, v2, rmin, rmax, v2max, bad):
+    """A row's result into the step's reductions (fluid density range, largest fluid
+    speed^2, non-finite count); the CUDA kernels fold with atomics instead."""
+    if code == ROW_BAD:
+        return rmin, rmax, v2max, bad + 1
+    if code == ROW_FLUID:
+        return min(rmin, rho), max(rmax, rho), max(v2max, v2), bad
+    return rmin, rmax, v2max, bad
+
+
 # ---------------------------------------------------------------- symplectic integration
 @nb.njit(cache=True, nogil=True)
 def predictor(S, S0, A, kind, n, dt, rho0):
@@ -927,15 +944,7 @@ def corrector(S, S0, A, kind, n, dt, rho0):
     bad = 0
     for i in range(n):
         code, rho, v2 = correct_row(S, S0, A, kind, i, dt, rho0)
-        if code == ROW_BAD:
-            bad += 1
-        elif code == ROW_FLUID:
-            if rho < rmin:
-                rmin = rho
-            if rho > rmax:
-                rmax = rho
-            if v2 > v2max:
-                v2max = v2
+        rmin, rmax, v2max, bad = fold_row(code, rho, v2, rmin, rmax, v2max, bad)
     return rmin, rmax, v2max, bad
 
 
@@ -957,15 +966,7 @@ def verlet(S, S0, A, kind, n, dt, rho0, corrective):
     bad = 0
     for i in range(n):
         code, rho, v2 = verlet_row(S, S0, A, kind, i, dt, rho0, corrective)
-        if code == ROW_BAD:
-            bad += 1
-        elif code == ROW_FLUID:
-            if rho < rmin:
-                rmin = rho
-            if rho > rmax:
-                rmax = rho
-            if v2 > v2max:
-                v2max = v2
+        rmin, rmax, v2max, bad = fold_row(code, rho, v2, rmin, rmax, v2max, bad)
     return rmin, rmax, v2max, bad
 
 

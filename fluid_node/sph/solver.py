@@ -26,7 +26,6 @@ WAVEMAKER_BODY = "wavemaker"
 SNAPSHOT_KINDS = {"fluid": 0, "wall": 1, "moving": 2, "body": 3}
 
 
-
 class FluidDivergence(RuntimeError):
     """The fluid solution has gone bad; the message says what (and `reason` in one word:
     'nonfinite', 'density', 'speed', 'lost', 'dt'). Raised before the bad state is sampled."""
@@ -499,6 +498,15 @@ class FluidSolver:
                                                sh["surface_threshold"], float(self.dim),
                                                0.1 * self.dp)
 
+    def _shift_particles(self, dt):
+        """Particle shifting after the step's update, on the CPU or the GPU."""
+        coef_h, tfs, dim, max_step = self._shift
+        if self._gpu is not None:
+            self._gpu.shifting(self.n, coef_h * dt, tfs, dim, max_step)
+        else:
+            sc.apply_shifting(self.S, self.kind, self.sh, self.n, coef_h * dt, tfs, dim,
+                              max_step)
+
     def _update_walls(self):
         """mdbc walls' densities (and slip velocities) from their ghost nodes; before every
         pair interaction, on the binned particles."""
@@ -623,10 +631,8 @@ class FluidSolver:
         if self._gpu is not None:
             self._gpu.relax(self.n, x0, half, rate * dt, length, t)
             return
-        w = self._wave_series
-        wave_cell.relax(self.S, self.kind, self.n, x0, half, rate * dt, length, t, w["e"],
-                        w["b"], w["den"], w["kd"], w["ubar"], w["k"], w["crest_x"],
-                        w["celerity"], w["depth"], w["sqrt_gd"])
+        wave_cell.relax(self.S, self.kind, self.n, x0, half, rate * dt, length, t,
+                        *(self._wave_series[key] for key in wave_cell.SERIES_ARGS))
 
     # ------------------------------------------------------------------ damping
     def _setup_damping(self, s):
@@ -700,15 +706,7 @@ class FluidSolver:
                 k.sps_update(self.tau, self.gv, self.S, self.kind, 0, 0.0, 0.0)
             if self._damping is not None:
                 sc.apply_damping(self.S, self.kind, 0, 0.0, self._damping)
-            if self._shift is not None:
-                sc.apply_shifting(self.S, self.kind, self.sh, 0, 0.0, 1.5, 2.0, 0.0)
-            if any(kind == "wall_pressure" for _, kind, _ in self._probes):
-                self._wall_pressure(np.zeros((1, 3)))
-            if any(kind == "energy_flux" for _, kind, _ in self._probes):
-                self._energy_flux(0.0)
-            self.fluid_extent_max()
-            if self._relax is not None:
-                self._relax_to_wave(0.0, 0.0)
+            self._warm_up_either()
             if self._point_forces is not None:
                 sc.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)), self.S, self.kind,
                                        self._cstart, self._ng, self._lg, self.dmin, self.dmax,
@@ -718,7 +716,7 @@ class FluidSolver:
             self.n = n
 
     def _warm_up_cuda(self):
-        """The CUDA path's kernels on zero particles, and the host's probe kernels."""
+        """The CUDA path's kernels on zero particles."""
         g = self._gpu
         self._bin(with_s0=True)
         g.interact(0)
@@ -731,20 +729,24 @@ class FluidSolver:
             g.body_forces(0, self._body_id0, self._body_force)
         if self._damping is not None:
             g.damping(0, 0.0)
-        if self._shift is not None:
-            g.shifting(0, 0.0, 1.5, 2.0, 0.0)
-        if self._relax is not None:
-            self._relax_to_wave(0.0, 0.0)
         if self._point_forces is not None:
             g.spread_point_forces(np.zeros((1, 3)), np.zeros((1, 3)))
         g.interpolate(np.zeros((1, 3)))
         g.download(self.S, self.S0, self.kind, self.ids, self._cstart, 0)   # the cell starts
         self._host_stale = False
+        self._warm_up_either()
+
+    def _warm_up_either(self):
+        """The kernels whose calls choose the CPU or the GPU themselves, on zero particles."""
+        if self._shift is not None:
+            self._shift_particles(0.0)
         if any(kind == "wall_pressure" for _, kind, _ in self._probes):
-            g.wall_pressure(np.zeros((1, 3)))
+            self._wall_pressure(np.zeros((1, 3)))
         if any(kind == "energy_flux" for _, kind, _ in self._probes):
-            g.energy_flux(0, 0.0, 1.0, 0.0, 1.0, 0.0, -9.81, 0.0)
-        g.fluid_extent(0)
+            self._energy_flux(0.0)
+        self.fluid_extent_max()
+        if self._relax is not None:
+            self._relax_to_wave(0.0, 0.0)
 
     def _bin(self, with_s0: bool):
         # Verlet keeps t^{n-1} in S0 from step to step: it moves with its particles
@@ -890,12 +892,7 @@ class FluidSolver:
             rmin, rmax, v2max, bad = k.corrector(self.S, self.S0, self.A, self.kind, self.n,
                                                  dt, self.rho0)
         if self._shift is not None:   # with the grad C of the step's (last) interaction
-            coef_h, tfs, dim, max_step = self._shift
-            if self._gpu is not None:
-                self._gpu.shifting(self.n, coef_h * dt, tfs, dim, max_step)
-            else:
-                sc.apply_shifting(self.S, self.kind, self.sh, self.n, coef_h * dt, tfs, dim,
-                                  max_step)
+            self._shift_particles(dt)
         if self.features.bodies:   # where the bodies moved to over the step
             self._body_pos += dt * self._body_vel
         if self._damping is not None:

@@ -134,6 +134,10 @@ def _extrude(x, z, ys):
 RELAX_MAX_TERMS = 64
 
 
+#: StreamFunctionWave.series()'s entries in the order relax and the CUDA kernel take them
+SERIES_ARGS = ("e", "b", "den", "kd", "ubar", "k", "crest_x", "celerity", "depth", "sqrt_gd")
+
+
 @nb.njit(cache=True)
 def relax_weight(S, kind, i, x0, half, rate_dt, length):
     """The fraction 1 - exp(-rate dt f) by which fluid particle i moves towards the wave
