@@ -98,8 +98,11 @@ def pair_loop_code(s) -> dict:
     except Exception as e:                                  # noqa: BLE001 (a report, not a test)
         return {"asm": f"not available: {e}"}
     ops = r"(?:add|sub|mul|div|sqrt|fmadd\w*|fnmadd\w*|fmsub\w*|fnmsub\w*|max|min)"
-    return {"asm_packed_double": len(re.findall(r"\bv" + ops + r"pd\b", asm)),
-            "asm_scalar_double": len(re.findall(r"\bv" + ops + r"sd\b", asm))}
+    packed = len(re.findall(r"\bv" + ops + r"pd\b", asm))
+    scalar = len(re.findall(r"\bv" + ops + r"sd\b", asm))
+    if packed + scalar == 0:   # a kernel loaded from Numba's cache keeps no assembly
+        return {"asm": "not available (loaded from Numba's cache)"}
+    return {"asm_packed_double": packed, "asm_scalar_double": scalar}
 
 
 def run(tree: Path, spec: dict, threads: int, cache_dir: str | None = None) -> dict:
@@ -120,9 +123,15 @@ def main() -> int:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--scenes", nargs="+", default=list(SCENES))
     ap.add_argument("--worker")
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite sph_ab.md from sph_ab.json, running nothing")
     a = ap.parse_args()
     if a.worker:
         print(json.dumps(worker(json.loads(a.worker))))
+        return 0
+    if a.report_only:
+        (RESULTS / "sph_ab.md").write_text(report(json.loads((RESULTS / "sph_ab.json")
+                                                            .read_text())))
         return 0
     if not a.base:
         ap.error("--base REV is required (the commit to compare against)")
@@ -141,12 +150,15 @@ def main() -> int:
         try:
             trees = {"base": base, "head": ROOT, "head_verlet": ROOT}
             # compile time from a cold cache (an empty NUMBA_CACHE_DIR), parallel build
-            cold = {}
+            cold, cold_asm = {}, {}
             for name in ("base", "head"):
                 for scene in a.scenes:
                     with tempfile.TemporaryDirectory() as cache:
                         res = run(trees[name], {"scene": scene}, max(a.threads), cache)
                     cold[f"{scene}|{name}"] = res["compile_or_cache_s"]
+                    # a cold process compiles, so its kernel's assembly is there to count
+                    cold_asm[f"{scene}|{name}"] = {k: v for k, v in res.items()
+                                                   if k.startswith("asm")}
                     print(f"cold compile {scene} {name}: {res['compile_or_cache_s']:.1f} s",
                           flush=True)
             for scene in a.scenes:
@@ -167,7 +179,7 @@ def main() -> int:
     out = {"base": base_rev, "head": head_rev + ("+dirty" if dirty else ""),
            "date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(), "cpu": cpu_name(),
            "load_min_median_max": [min(loads), statistics.median(loads), max(loads)],
-           "cold_compile_s": cold, "rows": rows}
+           "cold_compile_s": cold, "cold_asm": cold_asm, "rows": rows}
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "sph_ab.json").write_text(json.dumps(out, indent=1) + "\n")
     (RESULTS / "sph_ab.md").write_text(report(out))
@@ -199,13 +211,13 @@ def report(out: dict) -> str:
     lines += [f"- {k.replace('|', ', ')}: {v:.1f} s"
               for k, v in out.get("cold_compile_s", {}).items()]
     lines += ["", "The compiled pair loop's double-precision arithmetic instructions (packed "
-              "= vectorised):", ""]
-    for key, runs in out["rows"].items():
-        if key.endswith("|2|base") or key.endswith("|2|head"):
-            r = runs[0]
-            lines.append(f"- {key.replace('|', ', ')}: "
-                         + (f"{r['asm_packed_double']} packed, {r['asm_scalar_double']} scalar"
-                            if "asm_packed_double" in r else r.get("asm", "not recorded")))
+              "= vectorised), counted in the cold-cache builds:", ""]
+    for key, r in out.get("cold_asm", {}).items():
+        lines.append(f"- {key.replace('|', ', ')}: "
+                     + (f"{r['asm_packed_double']} packed, {r['asm_scalar_double']} scalar"
+                        if "asm_packed_double" in r else r.get("asm", "not recorded")))
+    if out.get("cold_asm_note"):
+        lines += ["", f"({out['cold_asm_note']})"]
     return "\n".join(lines) + "\n"
 
 
