@@ -85,10 +85,12 @@ def run_pair(bb, key: str, runs: Path, end: float, reuse: bool, tag: str = "",
     return res
 
 
-def case_cfl(bb, key: str) -> float:
-    import tomllib
-    with open(ROOT / "cases" / bb.CASES[key], "rb") as f:
-        return float(tomllib.load(f)["fluid"]["cfl"])
+def fluid_setting(run: dict, key: str):
+    """A fluid key as the run used it: from the case its results.h5 records, defaults
+    filled in (so nothing here restates the case file or the section's defaults)."""
+    from broker.results import open_results
+    with open_results(Path(run["out"]) / "results.h5") as f:
+        return json.loads(f["manifest"].attrs["case"])["fluid"][key]
 
 
 def reference_table(rows: dict, refs: dict, bb) -> list[str]:
@@ -98,7 +100,8 @@ def reference_table(rows: dict, refs: dict, bb) -> list[str]:
     L = ["| case | run | first wave: forward / backward / sway [cm] | mean difference from "
          "symplectic at the finer CFL |", "|---|---|---|---|"]
     for key, ref in refs.items():
-        cfl, fine = ref["cfl"], ref["fine_cfl"]
+        cfl = fluid_setting(rows[key]["symplectic"], "cfl")
+        fine = fluid_setting(ref["symplectic"], "cfl")
         base = ref["symplectic"].get("first_wave")
         for label, r in ((f"symplectic, CFL {cfl:g}", rows[key]["symplectic"]),
                          (f"Verlet, CFL {cfl:g}", rows[key]["verlet"]),
@@ -124,7 +127,8 @@ def verlet_steps_table(rows: dict, steps: dict, refs: dict) -> list[str]:
     for key, by_n in steps.items():
         s = rows[key]["symplectic"]
         base = refs.get(key, {}).get("symplectic", {}).get("first_wave")
-        for n, r in [(40, rows[key]["verlet"])] + sorted(by_n.items(), reverse=True):
+        default = fluid_setting(rows[key]["verlet"], "verlet_steps")
+        for n, r in [(default, rows[key]["verlet"])] + sorted(by_n.items(), reverse=True):
             if not r.get("analysed"):
                 L.append(f"| {key} | {n} | {r['wall_s'] / 60:.1f} | "
                          f"{r.get('cause') or 'no analysis'} | - | - | - |")
@@ -135,7 +139,7 @@ def verlet_steps_table(rows: dict, steps: dict, refs: dict) -> list[str]:
             dd = "-"
             if base and fw:
                 dd = f"{100 * sum(rel(fw[k], base[k]) for k in PAPER_EXCURSIONS) / 3:.1f} %"
-            L.append(f"| {key} | {n}{' (default)' if n == 40 else ''} | {r['wall_s'] / 60:.1f} "
+            L.append(f"| {key} | {n}{' (default)' if n == default else ''} | {r['wall_s'] / 60:.1f} "
                      f"| {100 * r['forward']:.1f} / {100 * r['backward']:.1f} / "
                      f"{100 * r['sway']:.1f} | {r['fx_max']:+.3f} / {r['fx_min']:+.3f} | {d} "
                      f"| {dd} |")
@@ -213,7 +217,6 @@ def main(argv=None) -> int:
             refs[key] = run_pair(bb, key, runs, bb.SWEEP_END, a.reuse,
                                  tag=f"_cfl{a.reference_cfl:g}",
                                  sets=(f"fluid.cfl={a.reference_cfl}",))
-            refs[key].update(cfl=case_cfl(bb, key), fine_cfl=a.reference_cfl)
     steps = {}
     for key in (a.verlet_steps_cases if a.verlet_steps else []):
         steps[key] = {n: run_pair(bb, key, runs, a.end_time, a.reuse, tag=f"_vs{n}",
@@ -221,27 +224,27 @@ def main(argv=None) -> int:
                                   integrators=("verlet",))["verlet"]
                       for n in a.verlet_steps}
 
-    def load(x):
-        return (f"{min(x):.2f} / {sorted(x)[len(x) // 2]:.2f} / {max(x):.2f}" if x
-                else "not recorded")
-    when = "; ".join(f"{k} started {r['pair']['started']}, load {load(r['pair']['load'])}"
-                     for k, r in rows.items())
+    def when(runs_by_case):
+        """When each case's runs started and the 1-minute load meanwhile (min/median/max)."""
+        def load(x):
+            return (f"{min(x):.2f} / {sorted(x)[len(x) // 2]:.2f} / {max(x):.2f}" if x
+                    else "not recorded")
+        return "; ".join(f"{k} started {r['pair']['started']}, load {load(r['pair']['load'])}"
+                         for k, r in runs_by_case.items())
     L = ["# Symplectic or Verlet on the blade cases (`benchmarks/bench_blade_integrators.py`)",
          "",
          f"{a.end_time:g} s of each case at its own dp, both integrators at once, one fluid "
          "thread each (the Verlet run ends first, after which the symplectic run has the "
          "machine to itself: the wall ratio understates Verlet's gain). 1-minute load during "
-         f"each pair's runs, min / median / max: {when}. Machine: {cpu()}. Analysis as in "
+         f"each pair's runs, min / median / max: {when(rows)}. Machine: {cpu()}. Analysis as in "
          "bench_blades.py: the last whole periods after 8 s (up to 6); the first wave "
          f"{bb.FIRST_WAVE[0]}-{bb.FIRST_WAVE[1]} s; u: the u_blade probe's horizontal "
          "velocity. Paper: El Rahi et al. 2023, 10.2 / 7.1 / 17.4 cm for the 20 cm blade.",
          ""] + table(rows, bb)
     if refs:
-        when = "; ".join(f"{k} started {r['pair']['started']}, load {load(r['pair']['load'])}"
-                         for k, r in refs.items())
         L += ["", f"## The time step's share: the first wave at CFL {a.reference_cfl:g}", "",
               f"Both integrators again, to {bb.SWEEP_END:g} s at the finer CFL number, both at "
-              f"once as above ({when}). The first wave ({bb.FIRST_WAVE[0]}-"
+              f"once as above ({when(refs)}). The first wave ({bb.FIRST_WAVE[0]}-"
               f"{bb.FIRST_WAVE[1]} s) of every run against symplectic at the finer CFL: how "
               "far each integrator at the case's time step is from the solution with half "
               "the step.", ""] + reference_table(rows, refs, bb)
