@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import re
 import statistics
@@ -154,12 +153,46 @@ def build_pairs(ncx, ncy, cstart, box, ccol, w, R):
 
 # The pair loops are compiled in every run (cache=False, about 3 s each, reported apart): a
 # build loaded from Numba's cache has no machine code to count the vector instructions in.
-# c = (4h^2, 1/h, eta^2, 2 delta h cs, 2 alpha h cs, Fourtakas' hydrostatic factor along z,
-#      wall viscosity factor, 0, 1/2, 1), in the arrays' type
+# k = (4h^2, 1/h, eta^2, 2 delta h cs, 2 alpha h cs, Fourtakas' hydrostatic factor along z,
+#      wall viscosity factor, 0, 1/2, 1), a tuple of the arrays' type: the terms below restate
+# the shipped ones (physics.py) with every constant in that type, so that the float32 build
+# holds no double arithmetic (physics.py's literals are doubles).
+BRANCHY = {"contract", "arcp", "nsz"}
+MASKED = BRANCHY | {"reassoc"}    # the vectorised loops' sums are reductions
 
-@nb.njit(cache=False, fastmath={"contract", "arcp", "nsz"}, error_model="numpy")
-def cluster_scalar(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, ls, lj, c, AX, AY, AZ, DR, WM):
-    four_h2, inv_h, eta2, khcs, ah2, hyd, bfac = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+
+@nb.njit(inline="always")
+def lane(near, r2, dx, dy, dz, dvx, dvy, dvz, rhoa, rhob, pa, pb, irhoa, irhob, fla, flb, k):
+    """The pair terms of one pair (zero unless near): the force on a without m c_grad (b
+    gets minus it where b is fluid), each side's density rate, and |v.r|/(r^2+eta^2)."""
+    four_h2, inv_h, eta2, khcs, ah2, hyd, bfac, zero, half, one = k
+    both = fla * flb
+    t = one - half * (np.sqrt(r2) * inv_h)
+    t3 = t * t * t * (fla + flb - both) if near else zero   # wall-wall pairs: nothing
+    grx = t3 * dx
+    gry = t3 * dy
+    grz = t3 * dz
+    rdotgw = t3 * r2
+    r2e = r2 + eta2
+    rho_sum = rhoa + rhob
+    d_inv = one / (r2e * rho_sum)
+    inv_r2e = d_inv * rho_sum
+    inv_rho_sum = d_inv * r2e
+    vdotr = dvx * dx + dvy * dy + dvz * dz
+    vdotgw = dvx * grx + dvy * gry + dvz * grz
+    dd = both * (khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e)
+    vf = bfac + (one - bfac) * both
+    pv = vf * ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < zero else zero
+    pf = pv - (pa + pb) * irhoa * irhob
+    w = abs(vdotr) * inv_r2e if t3 != zero else zero
+    return (pf * grx, pf * gry, pf * grz, (rhoa * vdotgw + dd) * irhob,
+            (rhob * vdotgw - dd) * irhoa, w)
+
+
+@nb.njit(cache=False, fastmath=BRANCHY, error_model="numpy")
+def cluster_scalar(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, ls, lj, k, AX, AY, AZ, DR, WM):
+    """The shipped loop's form over the cluster list: leave at the distance test."""
+    four_h2 = k[0]
     for ci in range(ls.shape[0] - 1):
         for li in range(C):
             a = ci * C + li
@@ -169,50 +202,29 @@ def cluster_scalar(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, ls, lj, c, AX, AY, AZ,
             sy = 0.0
             sz = 0.0
             sd = 0.0
-            for k in range(ls[ci], ls[ci + 1]):
-                b0 = lj[k] * C
+            for q in range(ls[ci], ls[ci + 1]):
+                b0 = lj[q] * C
                 for b in range(b0, b0 + C):
                     dx = xa - X[b]
                     dy = ya - Y[b]
                     dz = za - Z[b]
                     r2 = dx * dx + dy * dy + dz * dz
-                    flb = FL[b]
-                    both = fla * flb
-                    if r2 >= four_h2 or b <= a or fla + flb == 0.0:
+                    if r2 >= four_h2 or b <= a or fla + FL[b] == 0.0:
                         continue
-                    t = 1.0 - 0.5 * (math.sqrt(r2) * inv_h)
-                    t3 = t * t * t
-                    grx = t3 * dx
-                    gry = t3 * dy
-                    grz = t3 * dz
-                    rdotgw = t3 * r2
-                    dvx = vxa - VX[b]
-                    dvy = vya - VY[b]
-                    dvz = vza - VZ[b]
-                    rhob = RHO[b]
-                    irhob = IRHO[b]
-                    r2e = r2 + eta2
-                    rho_sum = rhoa + rhob
-                    d_inv = 1.0 / (r2e * rho_sum)
-                    inv_r2e = d_inv * rho_sum
-                    inv_rho_sum = d_inv * r2e
-                    vdotr = dvx * dx + dvy * dy + dvz * dz
-                    vdotgw = dvx * grx + dvy * gry + dvz * grz
-                    dd = both * (khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e)
-                    sd += (rhoa * vdotgw + dd) * irhob
-                    DR[b] += (rhob * vdotgw - dd) * irhoa
-                    vf = bfac + (1.0 - bfac) * both
-                    pv = vf * ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < 0.0 else 0.0
-                    pf = pv - (pa + P[b]) * irhoa * irhob
-                    sx += pf * grx
-                    sy += pf * gry
-                    sz += pf * grz
-                    AX[b] -= pf * grx * flb
-                    AY[b] -= pf * gry * flb
-                    AZ[b] -= pf * grz * flb
-                    ww = abs(vdotr) * inv_r2e
-                    if ww > WM[b]:
-                        WM[b] = ww
+                    flb = FL[b]
+                    fx, fy, fz, dra, drb, w = lane(True, r2, dx, dy, dz, vxa - VX[b],
+                                                   vya - VY[b], vza - VZ[b], rhoa, RHO[b], pa,
+                                                   P[b], irhoa, IRHO[b], fla, flb, k)
+                    sx += fx
+                    sy += fy
+                    sz += fz
+                    sd += dra
+                    AX[b] -= fx * flb
+                    AY[b] -= fy * flb
+                    AZ[b] -= fz * flb
+                    DR[b] += drb
+                    if w > WM[b]:
+                        WM[b] = w
             AX[a] += sx * fla
             AY[a] += sy * fla
             AZ[a] += sz * fla
@@ -229,168 +241,97 @@ def pair_runs(ls, lj):
     r1 = np.empty(lj.shape[0], np.int64)
     m = 0
     for ci in range(nc):
-        k = ls[ci]
-        while k < ls[ci + 1]:
-            e = k + 1
+        q = ls[ci]
+        while q < ls[ci + 1]:
+            e = q + 1
             while e < ls[ci + 1] and lj[e] == lj[e - 1] + 1:
                 e += 1
-            r0[m] = lj[k] * C
+            r0[m] = lj[q] * C
             r1[m] = (lj[e - 1] + 1) * C
             m += 1
-            k = e
+            q = e
         rs[ci + 1] = m
     return rs, r0[:m], r1[:m]
 
 
-@nb.njit(cache=False, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy")
-def cluster_runs(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, c, AX, AY, AZ, DR, WM):
-    """Each i particle walks its cluster's runs in place, branch-free (far pairs masked),
-    the j sums stored as it goes: the loop over a run has a trip count known only at run
-    time, so LLVM vectorises it with run-time alias checks."""
-    four_h2, inv_h, eta2, khcs, ah2, hyd, bfac = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+@nb.njit(inline="always")
+def runs_in_place(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM):
+    """Each i particle walks its cluster's runs in place, branch-free (far pairs masked), the
+    j sums stored as it goes."""
+    four_h2 = k[0]
+    zero = k[7]
     for ci in range(rs.shape[0] - 1):
         for li in range(C):
             a = ci * C + li
             xa, ya, za, vxa, vya, vza = X[a], Y[a], Z[a], VX[a], VY[a], VZ[a]
             rhoa, pa, irhoa, fla = RHO[a], P[a], IRHO[a], FL[a]
-            sx = 0.0
-            sy = 0.0
-            sz = 0.0
-            sd = 0.0
-            for k in range(rs[ci], rs[ci + 1]):
-                for b in range(r0[k], r1[k]):
+            sx = zero
+            sy = zero
+            sz = zero
+            sd = zero
+            for q in range(rs[ci], rs[ci + 1]):
+                for b in range(r0[q], r1[q]):
                     dx = xa - X[b]
                     dy = ya - Y[b]
                     dz = za - Z[b]
                     r2 = dx * dx + dy * dy + dz * dz
                     flb = FL[b]
-                    both = fla * flb
-                    anyf = fla + flb - both
-                    t = 1.0 - 0.5 * (math.sqrt(r2) * inv_h)
-                    t3 = t * t * t * anyf if (r2 < four_h2 and b > a) else 0.0
-                    grx = t3 * dx
-                    gry = t3 * dy
-                    grz = t3 * dz
-                    rdotgw = t3 * r2
-                    dvx = vxa - VX[b]
-                    dvy = vya - VY[b]
-                    dvz = vza - VZ[b]
-                    rhob = RHO[b]
-                    irhob = IRHO[b]
-                    r2e = r2 + eta2
-                    rho_sum = rhoa + rhob
-                    d_inv = 1.0 / (r2e * rho_sum)
-                    inv_r2e = d_inv * rho_sum
-                    inv_rho_sum = d_inv * r2e
-                    vdotr = dvx * dx + dvy * dy + dvz * dz
-                    vdotgw = dvx * grx + dvy * gry + dvz * grz
-                    dd = both * (khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e)
-                    sd += (rhoa * vdotgw + dd) * irhob
-                    DR[b] += (rhob * vdotgw - dd) * irhoa
-                    vf = bfac + (1.0 - bfac) * both
-                    pv = vf * ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < 0.0 else 0.0
-                    pf = pv - (pa + P[b]) * irhoa * irhob
-                    fx = pf * grx
-                    fy = pf * gry
-                    fz = pf * grz
+                    fx, fy, fz, dra, drb, w = lane(r2 < four_h2 and b > a, r2, dx, dy, dz,
+                                                   vxa - VX[b], vya - VY[b], vza - VZ[b], rhoa,
+                                                   RHO[b], pa, P[b], irhoa, IRHO[b], fla, flb, k)
                     sx += fx
                     sy += fy
                     sz += fz
+                    sd += dra
                     AX[b] -= fx * flb
                     AY[b] -= fy * flb
                     AZ[b] -= fz * flb
-                    ww = abs(vdotr) * inv_r2e if t3 != 0.0 else 0.0
-                    WM[b] = ww if ww > WM[b] else WM[b]
+                    DR[b] += drb
+                    WM[b] = w if w > WM[b] else WM[b]
             AX[a] += sx * fla
             AY[a] += sy * fla
             AZ[a] += sz * fla
             DR[a] += sd
 
 
-@nb.njit(cache=False, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy")
-def cluster_runs2d(F, rs, r0, r1, c, O):
-    """As cluster_runs, the fields in one 2-D array and the sums in another (two objects for
-    LLVM's alias checks instead of fifteen). Each i particle walks its cluster's runs in place, branch-free (far pairs masked),
-    the j sums stored as it goes: the loop over a run has a trip count known only at run
-    time, so LLVM vectorises it with run-time alias checks."""
-    X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL = F[0], F[1], F[2], F[3], F[4], F[5], F[6], F[7], F[8], F[9]
-    AX, AY, AZ, DR, WM = O[0], O[1], O[2], O[3], O[4]
-    four_h2, inv_h, eta2, khcs, ah2, hyd, bfac = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    for ci in range(rs.shape[0] - 1):
-        for li in range(C):
-            a = ci * C + li
-            xa, ya, za, vxa, vya, vza = X[a], Y[a], Z[a], VX[a], VY[a], VZ[a]
-            rhoa, pa, irhoa, fla = RHO[a], P[a], IRHO[a], FL[a]
-            sx = 0.0
-            sy = 0.0
-            sz = 0.0
-            sd = 0.0
-            for k in range(rs[ci], rs[ci + 1]):
-                for b in range(r0[k], r1[k]):
-                    dx = xa - X[b]
-                    dy = ya - Y[b]
-                    dz = za - Z[b]
-                    r2 = dx * dx + dy * dy + dz * dz
-                    flb = FL[b]
-                    both = fla * flb
-                    anyf = fla + flb - both
-                    t = 1.0 - 0.5 * (math.sqrt(r2) * inv_h)
-                    t3 = t * t * t * anyf if (r2 < four_h2 and b > a) else 0.0
-                    grx = t3 * dx
-                    gry = t3 * dy
-                    grz = t3 * dz
-                    rdotgw = t3 * r2
-                    dvx = vxa - VX[b]
-                    dvy = vya - VY[b]
-                    dvz = vza - VZ[b]
-                    rhob = RHO[b]
-                    irhob = IRHO[b]
-                    r2e = r2 + eta2
-                    rho_sum = rhoa + rhob
-                    d_inv = 1.0 / (r2e * rho_sum)
-                    inv_r2e = d_inv * rho_sum
-                    inv_rho_sum = d_inv * r2e
-                    vdotr = dvx * dx + dvy * dy + dvz * dz
-                    vdotgw = dvx * grx + dvy * gry + dvz * grz
-                    dd = both * (khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e)
-                    sd += (rhoa * vdotgw + dd) * irhob
-                    DR[b] += (rhob * vdotgw - dd) * irhoa
-                    vf = bfac + (1.0 - bfac) * both
-                    pv = vf * ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < 0.0 else 0.0
-                    pf = pv - (pa + P[b]) * irhoa * irhob
-                    fx = pf * grx
-                    fy = pf * gry
-                    fz = pf * grz
-                    sx += fx
-                    sy += fy
-                    sz += fz
-                    AX[b] -= fx * flb
-                    AY[b] -= fy * flb
-                    AZ[b] -= fz * flb
-                    ww = abs(vdotr) * inv_r2e if t3 != 0.0 else 0.0
-                    WM[b] = ww if ww > WM[b] else WM[b]
-            AX[a] += sx * fla
-            AY[a] += sy * fla
-            AZ[a] += sz * fla
-            DR[a] += sd
+@nb.njit(cache=False, fastmath=MASKED, error_model="numpy")
+def cluster_runs(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM):
+    runs_in_place(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM)
 
 
-def _packed(with_pairs: bool):
-    """The packed loop (see the module's docstring); with_pairs=False keeps only the copies
-    into the buffers and the adding back (a compile-time constant)."""
+@nb.njit(cache=False, fastmath=MASKED, error_model="numpy")
+def cluster_runs2d(F, rs, r0, r1, k, O):
+    """runs_in_place with the fields in one 2-D array and the sums in another (two objects
+    for LLVM's alias checks instead of fifteen)."""
+    runs_in_place(F[0], F[1], F[2], F[3], F[4], F[5], F[6], F[7], F[8], F[9], rs, r0, r1, k,
+                  O[0], O[1], O[2], O[3], O[4])
+
+
+def _packed(with_pairs: bool, by_runs: bool):
+    """The packed loop (see the module's docstring): each i cluster's j lanes copied into
+    buffers, one vectorised loop per i particle, the sums added back. by_runs: the copies and
+    the adding back run by run and field by field, over the list as runs (pair_runs), each a
+    plain loop over contiguous slots; else cluster by cluster over the cluster list. Without
+    the pair terms (with_pairs=False) only the data movement is left. Both compile-time
+    constants."""
     PAIRS = bool(with_pairs)
+    RUNS = bool(by_runs)
 
-    # reassoc: the vectorised loop's sums are reductions
-    @nb.njit(cache=False, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy")
-    def packed(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, ls, lj, c, AX, AY, AZ, DR, WM):
-        four_h2, inv_h, eta2, khcs, ah2, hyd, bfac = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-        zero, half, one = c[7], c[8], c[9]
+    @nb.njit(cache=False, fastmath=MASKED, error_model="numpy")
+    def packed(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, starts, lo, hi, k, AX, AY, AZ, DR, WM):
+        """starts, lo, hi: rs, r0, r1 (by runs) or ls, lj, lj (by clusters)."""
+        four_h2 = k[0]
+        zero = k[7]
         dt = X.dtype
-        nc = ls.shape[0] - 1
+        nc = starts.shape[0] - 1
         cap = 0
         for ci in range(nc):
-            cap = max(cap, ls[ci + 1] - ls[ci])
-        cap *= C
+            m = 0
+            for q in range(starts[ci], starts[ci + 1]):
+                m += hi[q] - lo[q] if RUNS else C
+            cap = max(cap, m)
+        # one allocation per field: LLVM then knows that no two of them overlap (rows of one
+        # 2-D array would need alias checks it does not make, as cluster_runs2d shows)
         bx, by, bz = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
         bvx, bvy, bvz = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
         br, bp, bi, bf = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
@@ -399,145 +340,47 @@ def _packed(with_pairs: bool):
         odr, owm = np.empty(cap, dt), np.empty(cap, dt)
         for ci in range(nc):
             m = 0
-            for k in range(ls[ci], ls[ci + 1]):
-                b0 = lj[k] * C
-                for b in range(b0, b0 + C):
-                    bx[m] = X[b]
-                    by[m] = Y[b]
-                    bz[m] = Z[b]
-                    bvx[m] = VX[b]
-                    bvy[m] = VY[b]
-                    bvz[m] = VZ[b]
-                    br[m] = RHO[b]
-                    bp[m] = P[b]
-                    bi[m] = IRHO[b]
-                    bf[m] = FL[b]
-                    bs[m] = np.int32(b)
-                    oax[m] = zero
-                    oay[m] = zero
-                    oaz[m] = zero
-                    odr[m] = zero
-                    owm[m] = zero
-                    m += 1
-            for li in range(C if PAIRS else 0):
-                a = ci * C + li
-                a32 = np.int32(a)
-                xa, ya, za, vxa, vya, vza = X[a], Y[a], Z[a], VX[a], VY[a], VZ[a]
-                rhoa, pa, irhoa, fla = RHO[a], P[a], IRHO[a], FL[a]
-                sx = zero
-                sy = zero
-                sz = zero
-                sd = zero
-                for q in range(m):
-                    dx = xa - bx[q]
-                    dy = ya - by[q]
-                    dz = za - bz[q]
-                    r2 = dx * dx + dy * dy + dz * dz
-                    flb = bf[q]
-                    both = fla * flb
-                    anyf = fla + flb - both
-                    t = one - half * (np.sqrt(r2) * inv_h)
-                    t3 = t * t * t * anyf if (r2 < four_h2 and bs[q] > a32) else zero
-                    grx = t3 * dx
-                    gry = t3 * dy
-                    grz = t3 * dz
-                    rdotgw = t3 * r2
-                    dvx = vxa - bvx[q]
-                    dvy = vya - bvy[q]
-                    dvz = vza - bvz[q]
-                    rhob = br[q]
-                    irhob = bi[q]
-                    r2e = r2 + eta2
-                    rho_sum = rhoa + rhob
-                    d_inv = one / (r2e * rho_sum)
-                    inv_r2e = d_inv * rho_sum
-                    inv_rho_sum = d_inv * r2e
-                    vdotr = dvx * dx + dvy * dy + dvz * dz
-                    vdotgw = dvx * grx + dvy * gry + dvz * grz
-                    dd = both * (khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e)
-                    sd += (rhoa * vdotgw + dd) * irhob
-                    odr[q] += (rhob * vdotgw - dd) * irhoa
-                    vf = bfac + (one - bfac) * both
-                    pv = vf * ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < zero else zero
-                    pf = pv - (pa + bp[q]) * irhoa * irhob
-                    fx = pf * grx
-                    fy = pf * gry
-                    fz = pf * grz
-                    sx += fx
-                    sy += fy
-                    sz += fz
-                    oax[q] -= fx * flb
-                    oay[q] -= fy * flb
-                    oaz[q] -= fz * flb
-                    ww = abs(vdotr) * inv_r2e if t3 != zero else zero
-                    owm[q] = ww if ww > owm[q] else owm[q]
-                AX[a] += sx * fla
-                AY[a] += sy * fla
-                AZ[a] += sz * fla
-                DR[a] += sd
-            for q in range(m):
-                b = bs[q]
-                AX[b] += oax[q]
-                AY[b] += oay[q]
-                AZ[b] += oaz[q]
-                DR[b] += odr[q]
-                if owm[q] > WM[b]:
-                    WM[b] = owm[q]
-    return packed
-
-
-def _packed_runs(with_pairs: bool):
-    """As _packed, the copies and the adding back done run by run, field by field: each a
-    plain loop over a run's contiguous slots, which LLVM vectorises."""
-    PAIRS = bool(with_pairs)
-
-    # reassoc: the vectorised loop's sums are reductions
-    @nb.njit(cache=False, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy")
-    def packed_runs(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, c, AX, AY, AZ, DR, WM):
-        four_h2, inv_h, eta2, khcs, ah2, hyd, bfac = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-        zero, half, one = c[7], c[8], c[9]
-        dt = X.dtype
-        nc = rs.shape[0] - 1
-        cap = 0
-        for ci in range(nc):
-            w = 0
-            for k in range(rs[ci], rs[ci + 1]):
-                w += r1[k] - r0[k]
-            cap = max(cap, w)
-        bx, by, bz = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
-        bvx, bvy, bvz = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
-        br, bp, bi, bf = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
-        bs = np.empty(cap, np.int32)
-        oax, oay, oaz = np.empty(cap, dt), np.empty(cap, dt), np.empty(cap, dt)
-        odr, owm = np.empty(cap, dt), np.empty(cap, dt)
-        for ci in range(nc):
-            m = 0
-            for k in range(rs[ci], rs[ci + 1]):
-                s0 = r0[k]
-                L = r1[k] - s0
-                for q in range(L):
-                    bx[m + q] = X[s0 + q]
-                for q in range(L):
-                    by[m + q] = Y[s0 + q]
-                for q in range(L):
-                    bz[m + q] = Z[s0 + q]
-                for q in range(L):
-                    bvx[m + q] = VX[s0 + q]
-                for q in range(L):
-                    bvy[m + q] = VY[s0 + q]
-                for q in range(L):
-                    bvz[m + q] = VZ[s0 + q]
-                for q in range(L):
-                    br[m + q] = RHO[s0 + q]
-                for q in range(L):
-                    bp[m + q] = P[s0 + q]
-                for q in range(L):
-                    bi[m + q] = IRHO[s0 + q]
-                for q in range(L):
-                    bf[m + q] = FL[s0 + q]
-                for q in range(L):
-                    bs[m + q] = np.int32(s0 + q)
-                m += L
+            for q in range(starts[ci], starts[ci + 1]):
+                if RUNS:
+                    s0 = lo[q]
+                    L = hi[q] - s0
+                    for e in range(L):
+                        bx[m + e] = X[s0 + e]
+                    for e in range(L):
+                        by[m + e] = Y[s0 + e]
+                    for e in range(L):
+                        bz[m + e] = Z[s0 + e]
+                    for e in range(L):
+                        bvx[m + e] = VX[s0 + e]
+                    for e in range(L):
+                        bvy[m + e] = VY[s0 + e]
+                    for e in range(L):
+                        bvz[m + e] = VZ[s0 + e]
+                    for e in range(L):
+                        br[m + e] = RHO[s0 + e]
+                    for e in range(L):
+                        bp[m + e] = P[s0 + e]
+                    for e in range(L):
+                        bi[m + e] = IRHO[s0 + e]
+                    for e in range(L):
+                        bf[m + e] = FL[s0 + e]
+                    for e in range(L):
+                        bs[m + e] = np.int32(s0 + e)
+                    m += L
+                else:
+                    for b in range(lo[q] * C, lo[q] * C + C):
+                        bx[m] = X[b]
+                        by[m] = Y[b]
+                        bz[m] = Z[b]
+                        bvx[m] = VX[b]
+                        bvy[m] = VY[b]
+                        bvz[m] = VZ[b]
+                        br[m] = RHO[b]
+                        bp[m] = P[b]
+                        bi[m] = IRHO[b]
+                        bf[m] = FL[b]
+                        bs[m] = np.int32(b)
+                        m += 1
             oax[:m] = zero
             oay[:m] = zero
             oaz[:m] = zero
@@ -552,69 +395,55 @@ def _packed_runs(with_pairs: bool):
                 sy = zero
                 sz = zero
                 sd = zero
-                for q in range(m):
-                    dx = xa - bx[q]
-                    dy = ya - by[q]
-                    dz = za - bz[q]
+                for e in range(m):
+                    dx = xa - bx[e]
+                    dy = ya - by[e]
+                    dz = za - bz[e]
                     r2 = dx * dx + dy * dy + dz * dz
-                    flb = bf[q]
-                    both = fla * flb
-                    anyf = fla + flb - both
-                    t = one - half * (np.sqrt(r2) * inv_h)
-                    t3 = t * t * t * anyf if (r2 < four_h2 and bs[q] > a32) else zero
-                    grx = t3 * dx
-                    gry = t3 * dy
-                    grz = t3 * dz
-                    rdotgw = t3 * r2
-                    dvx = vxa - bvx[q]
-                    dvy = vya - bvy[q]
-                    dvz = vza - bvz[q]
-                    rhob = br[q]
-                    irhob = bi[q]
-                    r2e = r2 + eta2
-                    rho_sum = rhoa + rhob
-                    d_inv = one / (r2e * rho_sum)
-                    inv_r2e = d_inv * rho_sum
-                    inv_rho_sum = d_inv * r2e
-                    vdotr = dvx * dx + dvy * dy + dvz * dz
-                    vdotgw = dvx * grx + dvy * gry + dvz * grz
-                    dd = both * (khcs * ((rhoa - rhob) + hyd * dz) * rdotgw * inv_r2e)
-                    sd += (rhoa * vdotgw + dd) * irhob
-                    odr[q] += (rhob * vdotgw - dd) * irhoa
-                    vf = bfac + (one - bfac) * both
-                    pv = vf * ah2 * vdotr * inv_r2e * inv_rho_sum if vdotr < zero else zero
-                    pf = pv - (pa + bp[q]) * irhoa * irhob
-                    fx = pf * grx
-                    fy = pf * gry
-                    fz = pf * grz
+                    flb = bf[e]
+                    fx, fy, fz, dra, drb, w = lane(r2 < four_h2 and bs[e] > a32, r2, dx, dy,
+                                                   dz, vxa - bvx[e], vya - bvy[e],
+                                                   vza - bvz[e], rhoa, br[e], pa, bp[e],
+                                                   irhoa, bi[e], fla, flb, k)
                     sx += fx
                     sy += fy
                     sz += fz
-                    oax[q] -= fx * flb
-                    oay[q] -= fy * flb
-                    oaz[q] -= fz * flb
-                    ww = abs(vdotr) * inv_r2e if t3 != zero else zero
-                    owm[q] = ww if ww > owm[q] else owm[q]
+                    sd += dra
+                    oax[e] -= fx * flb
+                    oay[e] -= fy * flb
+                    oaz[e] -= fz * flb
+                    odr[e] += drb
+                    owm[e] = w if w > owm[e] else owm[e]
                 AX[a] += sx * fla
                 AY[a] += sy * fla
                 AZ[a] += sz * fla
                 DR[a] += sd
-            m = 0
-            for k in range(rs[ci], rs[ci + 1]):
-                s0 = r0[k]
-                L = r1[k] - s0
-                for q in range(L):
-                    AX[s0 + q] += oax[m + q]
-                for q in range(L):
-                    AY[s0 + q] += oay[m + q]
-                for q in range(L):
-                    AZ[s0 + q] += oaz[m + q]
-                for q in range(L):
-                    DR[s0 + q] += odr[m + q]
-                for q in range(L):
-                    WM[s0 + q] = owm[m + q] if owm[m + q] > WM[s0 + q] else WM[s0 + q]
-                m += L
-    return packed_runs
+            if RUNS:
+                m = 0
+                for q in range(starts[ci], starts[ci + 1]):
+                    s0 = lo[q]
+                    L = hi[q] - s0
+                    for e in range(L):
+                        AX[s0 + e] += oax[m + e]
+                    for e in range(L):
+                        AY[s0 + e] += oay[m + e]
+                    for e in range(L):
+                        AZ[s0 + e] += oaz[m + e]
+                    for e in range(L):
+                        DR[s0 + e] += odr[m + e]
+                    for e in range(L):
+                        WM[s0 + e] = owm[m + e] if owm[m + e] > WM[s0 + e] else WM[s0 + e]
+                    m += L
+            else:
+                for e in range(m):
+                    b = bs[e]
+                    AX[b] += oax[e]
+                    AY[b] += oay[e]
+                    AZ[b] += oaz[e]
+                    DR[b] += odr[e]
+                    if owm[e] > WM[b]:
+                        WM[b] = owm[e]
+    return packed
 
 
 def _vector_counts(kernel):
@@ -694,24 +523,27 @@ def main():
     rs, r0, r1 = pair_runs(ls, lj)
     variants = {"scalar": (cluster_scalar, np.float64), "runs": (cluster_runs, np.float64),
                 "runs 2-D": (cluster_runs2d, np.float64),
-                "packed": (_packed(True), np.float64),
-                "packed float32": (_packed(True), np.float32),
-                "packing only": (_packed(False), np.float64),
-                "packed by runs": (_packed_runs(True), np.float64),
-                "packed by runs float32": (_packed_runs(True), np.float32),
-                "packing by runs only": (_packed_runs(False), np.float64)}
+                "packed": (_packed(True, False), np.float64),
+                "packed float32": (_packed(True, False), np.float32),
+                "packing only": (_packed(False, False), np.float64),
+                "packed by runs": (_packed(True, True), np.float64),
+                "packed by runs float32": (_packed(True, True), np.float32),
+                "packing by runs only": (_packed(False, True), np.float64)}
     args, compile_s, gaps, vec, outs_of = {}, {}, {}, {}, {}
     kp = par[sc.P_MASS] * par[sc.P_CGRAD]
     fluid = kind == sc.FLUID
     for name, (k, dt) in variants.items():
-        lists = (rs, r0, r1) if "runs" in name else (ls, lj)
+        lists = (rs, r0, r1) if "runs" in name else (ls, lj, lj)
+        if name == "scalar":
+            lists = (ls, lj)
+        kt = tuple(dt(x) for x in consts)
         if name == "runs 2-D":
             o = np.zeros((5, slots))
-            args[name] = (np.array(cols), *lists, consts, o)
+            args[name] = (np.array(cols), *lists, kt, o)
             outs_of[name] = list(o)
         else:
-            args[name] = (*[np.ascontiguousarray(c, dt) for c in cols], *lists,
-                          consts.astype(dt), *[np.zeros(slots, dt) for _ in range(5)])
+            args[name] = (*[np.ascontiguousarray(c, dt) for c in cols], *lists, kt,
+                          *[np.zeros(slots, dt) for _ in range(5)])
             outs_of[name] = list(args[name][-5:])
         t0 = time.perf_counter()
         k(*args[name])
