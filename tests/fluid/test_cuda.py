@@ -1,6 +1,6 @@
 """The CUDA path (fluid.device = "cuda", fluid_node/sph/cuda.py) against the CPU path.
 
-Without a GPU the kernels run under Numba's CUDA simulator, in a subprocess (the simulator
+Without a GPU the kernels run under Numba's CUDA simulator, in subprocesses (the simulator
 is chosen when numba.cuda is first imported): small scenes, a few steps, every kernel and
 feature branch of the CUDA path at least once, compared step for step with the CPU solver
 given the same dt. Separately, every kernel is compiled to PTX for an H100 (sm_90) with
@@ -33,13 +33,28 @@ needs_numba_cuda = pytest.mark.skipif(gpu.cuda is None, reason="numba-cuda is no
                                       "(pip install -e '.[test]')")
 
 
+# The scenes run in two subprocesses side by side, one per core of a two-core machine: the
+# 3-D scene alone takes about as long under the simulator as all the others together (302 s
+# against 233 s in one process here). Measured back to back, warm cache, this 2-core VM:
+# the fixture took 186 s split so against 422 s as one process.
+FIRST_GROUP = ["dam_break_3d"]
+
+
 @pytest.fixture(scope="module")
 def scenes():
+    from tests.fluid.cuda_scenes import SCENES
     env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1", NUMBA_NUM_THREADS="1")
-    r = subprocess.run([sys.executable, "-m", "tests.fluid.cuda_scenes"], cwd=ROOT, env=env,
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    groups = [FIRST_GROUP, [name for name in SCENES if name not in FIRST_GROUP]]
+    procs = [subprocess.Popen([sys.executable, "-m", "tests.fluid.cuda_scenes", *names],
+                              cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for names in groups]
+    out = {}
+    for names, proc in zip(groups, procs):
+        stdout, stderr = proc.communicate()
+        assert proc.returncode == 0, f"scenes {names}:\n{stderr[-3000:]}"
+        out.update(json.loads(stdout.strip().splitlines()[-1]))
+    assert set(out) == set(SCENES), sorted(out)
+    return out
 
 
 SIDE_BY_SIDE = ["periodic_box", "sps_box", "point_forces", "dam_break_2d", "flume_verlet",
