@@ -20,7 +20,8 @@ The pair loops below walk it, all with the shipped fluid-fluid and fluid-wall te
 (Wendland gradient, continuity with Fourtakas diffusion, pressure gradient, artificial
 viscosity with the wall factor, the largest |v.r|/(r^2+eta^2) for the time step; walls get no
 acceleration, wall-wall pairs nothing), each pair once, both particles updated:
-- `scalar`: the shipped loop's form over the cluster list: a branch at the distance test.
+- `scalar`: the shipped loop's form over the cluster list (walked as the runs below: the
+  same pairs in the same order): a branch at the distance test.
 - `runs`: branch-free (far pairs masked to zero) in place: each i particle walks the runs of
   consecutive j clusters of its cluster's list (a column's clusters, z-sorted, come
   together, so a run is one contiguous range of slots) and stores the j sums as it goes.
@@ -189,48 +190,6 @@ def lane(near, r2, dx, dy, dz, dvx, dvy, dvz, rhoa, rhob, pa, pb, irhoa, irhob, 
             (rhob * vdotgw - dd) * irhoa, w)
 
 
-@nb.njit(cache=False, fastmath=BRANCHY, error_model="numpy")
-def cluster_scalar(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, ls, lj, k, AX, AY, AZ, DR, WM):
-    """The shipped loop's form over the cluster list: leave at the distance test."""
-    four_h2 = k[0]
-    for ci in range(ls.shape[0] - 1):
-        for li in range(C):
-            a = ci * C + li
-            xa, ya, za, vxa, vya, vza = X[a], Y[a], Z[a], VX[a], VY[a], VZ[a]
-            rhoa, pa, irhoa, fla = RHO[a], P[a], IRHO[a], FL[a]
-            sx = 0.0
-            sy = 0.0
-            sz = 0.0
-            sd = 0.0
-            for q in range(ls[ci], ls[ci + 1]):
-                b0 = lj[q] * C
-                for b in range(b0, b0 + C):
-                    dx = xa - X[b]
-                    dy = ya - Y[b]
-                    dz = za - Z[b]
-                    r2 = dx * dx + dy * dy + dz * dz
-                    if r2 >= four_h2 or b <= a or fla + FL[b] == 0.0:
-                        continue
-                    flb = FL[b]
-                    fx, fy, fz, dra, drb, w = lane(True, r2, dx, dy, dz, vxa - VX[b],
-                                                   vya - VY[b], vza - VZ[b], rhoa, RHO[b], pa,
-                                                   P[b], irhoa, IRHO[b], fla, flb, k)
-                    sx += fx
-                    sy += fy
-                    sz += fz
-                    sd += dra
-                    AX[b] -= fx * flb
-                    AY[b] -= fy * flb
-                    AZ[b] -= fz * flb
-                    DR[b] += drb
-                    if w > WM[b]:
-                        WM[b] = w
-            AX[a] += sx * fla
-            AY[a] += sy * fla
-            AZ[a] += sz * fla
-            DR[a] += sd
-
-
 @nb.njit(cache=True)
 def pair_runs(ls, lj):
     """The list as runs of consecutive j clusters (those of one column, z-sorted, come
@@ -255,9 +214,11 @@ def pair_runs(ls, lj):
 
 
 @nb.njit(inline="always")
-def runs_in_place(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM):
-    """Each i particle walks its cluster's runs in place, branch-free (far pairs masked), the
-    j sums stored as it goes."""
+def runs_in_place(branchy, X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ,
+                  DR, WM):
+    """Each i particle walks its cluster's runs in place, the j sums stored as it goes.
+    branchy (a literal at every call, so the compiler drops the other form): leave at the
+    distance test, as the shipped loop does; else branch-free, far pairs masked to zero."""
     four_h2 = k[0]
     zero = k[7]
     for ci in range(rs.shape[0] - 1):
@@ -276,7 +237,10 @@ def runs_in_place(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, 
                     dz = za - Z[b]
                     r2 = dx * dx + dy * dy + dz * dz
                     flb = FL[b]
-                    fx, fy, fz, dra, drb, w = lane(r2 < four_h2 and b > a, r2, dx, dy, dz,
+                    near = r2 < four_h2 and b > a
+                    if branchy and (not near or fla + flb == 0.0):
+                        continue
+                    fx, fy, fz, dra, drb, w = lane(near, r2, dx, dy, dz,
                                                    vxa - VX[b], vya - VY[b], vza - VZ[b], rhoa,
                                                    RHO[b], pa, P[b], irhoa, IRHO[b], fla, flb, k)
                     sx += fx
@@ -294,17 +258,26 @@ def runs_in_place(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, 
             DR[a] += sd
 
 
+@nb.njit(cache=False, fastmath=BRANCHY, error_model="numpy")
+def cluster_scalar(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM):
+    """The shipped loop's form over the cluster list (as runs: the same pairs in the same
+    order): leave at the distance test."""
+    runs_in_place(True, X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR,
+                  WM)
+
+
 @nb.njit(cache=False, fastmath=MASKED, error_model="numpy")
 def cluster_runs(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM):
-    runs_in_place(X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR, WM)
+    runs_in_place(False, X, Y, Z, VX, VY, VZ, RHO, P, IRHO, FL, rs, r0, r1, k, AX, AY, AZ, DR,
+                  WM)
 
 
 @nb.njit(cache=False, fastmath=MASKED, error_model="numpy")
 def cluster_runs2d(F, rs, r0, r1, k, O):
     """runs_in_place with the fields in one 2-D array and the sums in another (two objects
     for LLVM's alias checks instead of fifteen)."""
-    runs_in_place(F[0], F[1], F[2], F[3], F[4], F[5], F[6], F[7], F[8], F[9], rs, r0, r1, k,
-                  O[0], O[1], O[2], O[3], O[4])
+    runs_in_place(False, F[0], F[1], F[2], F[3], F[4], F[5], F[6], F[7], F[8], F[9], rs, r0,
+                  r1, k, O[0], O[1], O[2], O[3], O[4])
 
 
 def _packed(with_pairs: bool, by_runs: bool):
@@ -448,11 +421,8 @@ def _packed(with_pairs: bool, by_runs: bool):
 
 def _vector_counts(kernel):
     """Packed 256-bit double and single arithmetic, and packed divisions, in the machine
-    code of the kernel's build (None where the build came from Numba's cache: no assembly)."""
-    try:
-        asm = kernel.inspect_asm(kernel.signatures[0])
-    except Exception:   # loaded from the cache
-        return None
+    code of the kernel's build (every loop here is compiled, not loaded from the cache)."""
+    asm = kernel.inspect_asm(kernel.signatures[0])
     arith = r"\tv(?:add|sub|mul|div|sqrt|max|min|f[n]?m(?:add|sub)\w*)p%s\t.*ymm"
     return {"ymm_pd": len(re.findall(arith % "d", asm)),
             "ymm_ps": len(re.findall(arith % "s", asm)),
@@ -533,9 +503,7 @@ def main():
     kp = par[sc.P_MASS] * par[sc.P_CGRAD]
     fluid = kind == sc.FLUID
     for name, (k, dt) in variants.items():
-        lists = (rs, r0, r1) if "runs" in name else (ls, lj, lj)
-        if name == "scalar":
-            lists = (ls, lj)
+        lists = (rs, r0, r1) if name == "scalar" or "runs" in name else (ls, lj, lj)
         kt = tuple(dt(x) for x in consts)
         if name == "runs 2-D":
             o = np.zeros((5, slots))
@@ -623,7 +591,7 @@ def main():
         L.append(f"| {k} | {med[k]:.3f} ({min(times[k]):.3f}-{max(times[k]):.3f}) | "
                  f"{res['ratio'][k][0]:.2f} ({res['ratio'][k][1]:.2f}-{res['ratio'][k][2]:.2f})"
                  f" | {', '.join(f'{x:.0e}' for x in g) if g else '-'} | "
-                 f"{(str(v['ymm_pd']) + '; ' + str(v['ymm_ps'])) if v else 'cached build'} |")
+                 f"{v['ymm_pd']}; {v['ymm_ps']} |")
     L += ["", "The pair terms alone in the packed loop: packed minus packing only, "
           f"{med['packed'] - med['packing only']:.3f} s (float64), "
           f"{(med['packed'] - med['packing only']) / lanes * 1e9:.1f} ns per lane."]
