@@ -48,9 +48,9 @@ def scenes():
     procs = [subprocess.Popen([sys.executable, "-m", "tests.fluid.cuda_scenes", *names],
                               cwd=ROOT, env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for names in groups]
+    done = [proc.communicate() for proc in procs]   # both finished before any assert
     out = {}
-    for names, proc in zip(groups, procs):
-        stdout, stderr = proc.communicate()
+    for names, proc, (stdout, stderr) in zip(groups, procs, done):
         assert proc.returncode == 0, f"scenes {names}:\n{stderr[-3000:]}"
         out.update(json.loads(stdout.strip().splitlines()[-1]))
     assert set(out) == set(SCENES), sorted(out)
